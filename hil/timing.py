@@ -1,0 +1,222 @@
+"""Real-time pacing and timing statistics.
+
+The plant emulator runs at 800 Hz and the firmware at 400 Hz, each in its own process. On this
+kind of machine a plain ``time.sleep`` to the deadline wakes about 0.1 ms late with a p99 of
+milliseconds; sleeping until shortly before the deadline and spinning on ``perf_counter`` for the
+last few hundred microseconds brings the p99 to about 10-15 µs, and SCHED_FIFO below 2 µs. The
+whole VM also stalls for 20-140 ms now and then: the pacer then skips the missed periods and counts
+them instead of running a burst of back-to-back iterations.
+
+On Linux ``time.perf_counter`` is ``CLOCK_MONOTONIC``, which is system-wide: several processes can
+share one grid by passing the same ``start`` value.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+
+__all__ = ["Pacer", "TimingStats", "try_realtime_priority", "reset_normal_priority"]
+
+
+class TimingStats:
+    """Fixed-memory statistics of a stream of durations (lateness, jitter, latency), in seconds.
+
+    Count, mean, min and max are exact. Percentiles come from a histogram with logarithmic bins,
+    :attr:`BINS_PER_DECADE` per decade from 100 ns to 1000 s, so a percentile is within about
+    ±0.6 % of the true sample value (clamped to [min, max]). Values below 100 ns, including zero
+    and negative values, fall into the first bin. :meth:`add` costs well under a microsecond and
+    allocates nothing; memory does not grow with the number of samples.
+    """
+
+    BINS_PER_DECADE = 200
+    LOW_DECADE = -7  # 100 ns
+    HIGH_DECADE = 3  # 1000 s
+
+    __slots__ = ("count", "total", "min", "max", "_hist", "_nbins")
+
+    def __init__(self) -> None:
+        self._nbins = (self.HIGH_DECADE - self.LOW_DECADE) * self.BINS_PER_DECADE + 1
+        self.reset()
+
+    def reset(self) -> None:
+        self.count = 0
+        self.total = 0.0
+        self.min = math.inf
+        self.max = -math.inf
+        self._hist = [0] * self._nbins
+
+    def add(self, seconds: float) -> None:
+        """Record one duration in seconds."""
+        self.count += 1
+        self.total += seconds
+        if seconds > self.max:
+            self.max = seconds
+        if seconds < self.min:
+            self.min = seconds
+        if seconds > 1e-7:
+            i = int((math.log10(seconds) + 7.0) * 200.0)  # -LOW_DECADE, BINS_PER_DECADE
+            if i >= self._nbins:
+                i = self._nbins - 1
+            self._hist[i] += 1
+        else:
+            self._hist[0] += 1
+
+    def merge(self, other: TimingStats) -> None:
+        """Add all samples of ``other`` into this one."""
+        self.count += other.count
+        self.total += other.total
+        self.min = min(self.min, other.min)
+        self.max = max(self.max, other.max)
+        for i, n in enumerate(other._hist):
+            if n:
+                self._hist[i] += n
+
+    def percentile(self, q: float) -> float | None:
+        """The ``q``-quantile (0..1, nearest rank) or None without samples."""
+        if self.count == 0:
+            return None
+        if not 0.0 <= q <= 1.0:
+            raise ValueError(f"quantile must be within 0..1, got {q}")
+        rank = max(1, math.ceil(q * self.count))
+        seen = 0
+        for i, n in enumerate(self._hist):
+            seen += n
+            if seen >= rank:
+                break
+        # geometric centre of the bin
+        value = 10.0 ** ((i + 0.5) / self.BINS_PER_DECADE + self.LOW_DECADE)
+        return min(max(value, self.min), self.max)
+
+    @property
+    def mean(self) -> float | None:
+        return self.total / self.count if self.count else None
+
+    def summary(self) -> dict[str, float | int | None]:
+        """``count``, ``mean``, ``min``, ``p50``, ``p99``, ``max`` (seconds; None without samples)."""
+        empty = self.count == 0
+        return {
+            "count": self.count,
+            "mean": self.mean,
+            "min": None if empty else self.min,
+            "p50": self.percentile(0.50),
+            "p99": self.percentile(0.99),
+            "max": None if empty else self.max,
+        }
+
+    def format_us(self) -> str:
+        """One line, microseconds: ``n=... p50=... p99=... max=... mean=...``."""
+        s = self.summary()
+        if not s["count"]:
+            return "n=0"
+        return "n={} p50={:.1f}µs p99={:.1f}µs max={:.1f}µs mean={:.1f}µs".format(
+            s["count"], s["p50"] * 1e6, s["p99"] * 1e6, s["max"] * 1e6, s["mean"] * 1e6
+        )
+
+
+class Pacer:
+    """Periodic wall-clock pacer: sleep until shortly before the deadline, then spin on
+    ``clock`` for the last ``spin_s`` (default 300 µs).
+
+    Deadlines lie on a fixed grid ``start + k * period_s``; they are computed by multiplication, so
+    there is no drift. :attr:`tick` is the index ``k`` of the current period: 0 before the first
+    :meth:`wait`, then the index of the deadline the last :meth:`wait` returned for.
+
+    After a stall longer than a period, :meth:`wait` does not burst to catch up: it returns once,
+    at once, for the latest grid point that has passed, and counts the periods in between as
+    missed (:attr:`missed`). The grid stays the original one.
+
+    Lateness (wake-up time minus the deadline waited for) is recorded into :attr:`stats`; after a
+    stall it is the full stall, measured from the first missed deadline.
+
+    ``clock`` and ``sleep`` can be replaced, e.g. by a fake clock in tests.
+    """
+
+    def __init__(
+        self,
+        period_s: float,
+        spin_s: float = 3e-4,
+        clock: Callable[[], float] = time.perf_counter,
+        start: float | None = None,
+        sleep: Callable[[float], object] = time.sleep,
+        stats: TimingStats | None = None,
+    ) -> None:
+        if not period_s > 0:
+            raise ValueError(f"period must be positive, got {period_s}")
+        if spin_s < 0:
+            raise ValueError(f"spin time must not be negative, got {spin_s}")
+        self.period_s = float(period_s)
+        self.spin_s = float(spin_s)
+        self._clock = clock
+        self._sleep = sleep
+        self.start = float(clock() if start is None else start)
+        self.tick = 0
+        self.missed = 0
+        self.stats = stats if stats is not None else TimingStats()
+        #: lateness of the last wake-up, seconds
+        self.last_lateness = 0.0
+
+    def deadline(self, tick: int) -> float:
+        """Clock time of grid point ``tick``."""
+        return self.start + tick * self.period_s
+
+    @property
+    def next_deadline(self) -> float:
+        return self.start + (self.tick + 1) * self.period_s
+
+    def wait(self) -> int:
+        """Wait for the next deadline; return how many periods were skipped (0 normally)."""
+        clock = self._clock
+        target = self.tick + 1
+        deadline = self.start + target * self.period_s
+        now = clock()
+        remaining = deadline - now
+        if remaining > self.spin_s:
+            self._sleep(remaining - self.spin_s)
+            now = clock()
+        while now < deadline:
+            now = clock()
+        late = now - deadline
+        skipped = 0
+        if late >= self.period_s:
+            # Latest grid point at or before now; at least target because late >= 0.
+            latest = int((now - self.start) // self.period_s)
+            skipped = max(0, latest - target)
+        self.tick = target + skipped
+        self.missed += skipped
+        self.last_lateness = late
+        self.stats.add(late)
+        return skipped
+
+    def now_tick(self) -> int:
+        """Index of the latest grid point at or before the current clock time."""
+        return int((self._clock() - self.start) // self.period_s)
+
+
+def try_realtime_priority(priority: int = 10) -> bool:
+    """Switch the calling process to SCHED_FIFO at ``priority`` if permitted.
+
+    Returns True on success, False otherwise (not Linux, not permitted, bad priority); never
+    raises. CPU affinity is deliberately left alone: on a 2-core machine pinning the plant and the
+    firmware would only make them compete for a core. The kernel's RT throttling
+    (``sched_rt_runtime_us``) still keeps a runaway real-time loop from freezing the machine.
+    """
+    try:
+        lo = os.sched_get_priority_min(os.SCHED_FIFO)
+        hi = os.sched_get_priority_max(os.SCHED_FIFO)
+        prio = min(max(int(priority), lo), hi)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        return os.sched_getscheduler(0) == os.SCHED_FIFO
+    except (AttributeError, OSError, ValueError, TypeError):
+        return False
+
+
+def reset_normal_priority() -> bool:
+    """Return the calling process to SCHED_OTHER; True on success, never raises."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        return True
+    except (AttributeError, OSError, ValueError, TypeError):
+        return False

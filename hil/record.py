@@ -1,0 +1,79 @@
+"""The run record: one row per control step, the same columns for every way of running.
+
+``hil simulate``, ``hil demo`` and ``hil report`` all produce a :class:`RunRecord`, so metrics,
+CSV export and plots are written once.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import HilError
+
+# (column, unit, meaning). The first six are the ones every export guarantees.
+COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("t", "s", "time of the control step"),
+    ("x", "m", "measured piston position"),
+    ("x_d", "m", "reference position"),
+    ("u", "V", "valve voltage commanded (after saturation)"),
+    ("d_hat", "V", "fuzzy estimate of d(u)"),
+    ("d", "V", "true d(u) at the applied u (plant side, telemetry only)"),
+    ("u_hat", "V", "equivalent control"),
+    ("e", "m/s^2", "combined tracking error"),
+    ("x_dot", "m/s", "measured piston velocity"),
+    ("x_ddot", "m/s^2", "measured piston acceleration"),
+    ("p_s", "Pa", "true supply pressure"),
+    ("p_l", "Pa", "load pressure"),
+)
+COLUMN_NAMES = tuple(c[0] for c in COLUMNS)
+
+
+@dataclass
+class RunRecord:
+    columns: dict[str, np.ndarray]
+    label: str = ""
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    def __len__(self) -> int:
+        return len(self.columns["t"])
+
+    @classmethod
+    def from_rows(cls, rows: Iterable[tuple[float, ...]], label: str = "") -> RunRecord:
+        data = np.asarray(list(rows), dtype=float).reshape(-1, len(COLUMN_NAMES))
+        return cls({name: data[:, i].copy() for i, name in enumerate(COLUMN_NAMES)}, label)
+
+    def write_csv(self, path: str | Path) -> Path:
+        path = Path(path)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(path, "w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(COLUMN_NAMES)
+                data = np.column_stack([self.columns[n] for n in COLUMN_NAMES])
+                w.writerows([f"{v:.9g}" for v in row] for row in data)
+        except OSError as exc:
+            raise HilError(f"cannot write {path}: {exc.strerror or exc}") from None
+        return path
+
+    @classmethod
+    def read_csv(cls, path: str | Path) -> RunRecord:
+        path = Path(path)
+        try:
+            with open(path, newline="") as f:
+                reader = csv.reader(f)
+                header = next(reader)
+                missing = [n for n in COLUMN_NAMES if n not in header]
+                if missing:
+                    raise HilError(f"{path}: missing columns {', '.join(missing)}")
+                idx = [header.index(n) for n in COLUMN_NAMES]
+                rows = [tuple(float(r[i]) for i in idx) for r in reader]
+        except (OSError, StopIteration, ValueError, IndexError) as exc:
+            raise HilError(f"{path}: not a run CSV: {exc}") from None
+        return cls.from_rows(rows, label=path.stem)

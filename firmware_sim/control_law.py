@@ -19,7 +19,7 @@ P_L estimated from the force balance and sgn(u_hat), and u saturated to the valv
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from .fuzzy import PAPER_CENTRES_V, active_rules
@@ -36,14 +36,13 @@ class ControllerParams:
     sample_period_s: float = 1.0 / 400.0
     u_limit_v: float = 10.0  # the valve's input range is +-u_limit_v
     compensation: bool = True  # False: d_hat = 0 and no adaptation (the uncompensated baseline)
+    # Derived once, not per step: c = [c0, c1, 1] with p^2 + c1 p + c0 = (p + lambda)^2.
+    c0: float = field(init=False)
+    c1: float = field(init=False)
 
-    @property
-    def c0(self) -> float:
-        return self.lambda_rad_s * self.lambda_rad_s
-
-    @property
-    def c1(self) -> float:
-        return 2.0 * self.lambda_rad_s
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "c0", self.lambda_rad_s * self.lambda_rad_s)
+        object.__setattr__(self, "c1", 2.0 * self.lambda_rad_s)
 
 
 class ControllerState(NamedTuple):

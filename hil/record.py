@@ -53,11 +53,8 @@ class RunRecord:
         path = Path(path)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            with open(path, "w", newline="") as f:
-                w = csv.writer(f)
-                w.writerow(COLUMN_NAMES)
-                data = np.column_stack([self.columns[n] for n in COLUMN_NAMES])
-                w.writerows([f"{v:.9g}" for v in row] for row in data)
+            data = np.column_stack([self.columns[n] for n in COLUMN_NAMES])
+            np.savetxt(path, data, fmt="%.9g", delimiter=",", header=",".join(COLUMN_NAMES), comments="")
         except OSError as exc:
             raise HilError(f"cannot write {path}: {exc.strerror or exc}") from None
         return path

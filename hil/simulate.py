@@ -34,19 +34,20 @@ def run_in_process(scenario: Scenario, duration_s: float | None = None, *, compe
     dt = scenario.control_dt
     n = int(round(duration / dt))
     state = initial_state(params)
+    supply = plant.supply
     rows = []
     append = rows.append
     for k in range(n):
         t = k * dt
         x, v, a = plant.sensors()
+        p_load = plant.p_load
         ref = trajectory.sample(t)
         u, state, diag = step(params, state, Sensors(x, v, a), Reference(*ref))
-        row = (t, x, ref[0], u, diag.d_hat, plant.dead_zone(u), diag.u_hat, diag.e, v, a,
-               plant.supply_pressure(), plant.p_load)
+        plant.advance(u, substeps)
+        row = (t, x, ref[0], u, diag.d_hat, plant.d_applied, diag.u_hat, diag.e, v, a, supply(t), p_load)
         append(row)
         if on_step is not None:
             on_step(k, row)
-        plant.advance(u, substeps)
         if progress is not None and k % PROGRESS_EVERY == 0:
             progress(k, n)
     if progress is not None:

@@ -49,6 +49,7 @@ class Plant:
         self.steps = 0  # time is t0 + steps * dt, exact on the step grid (no accumulated rounding)
         self.x, self.x_dot, self.p_load = initial
         self.u = 0.0  # the voltage applied over the last step
+        self.d_applied = 0.0  # the true d(u) at that voltage (telemetry only)
         p = params
         self._inv_mass = 1.0 / p.total_mass_kg
         self._area = p.piston_area_m2
@@ -82,7 +83,8 @@ class Plant:
     def advance(self, u: float, n: int = 1) -> None:
         """Integrate n RK4 steps of dt with the valve voltage u held constant (zero-order hold)."""
         self.u = u
-        opening = u - self.dead_zone(u)  # x_sp / k_v
+        self.d_applied = d = self.dead_zone(u)
+        opening = u - d  # x_sp / k_v
         g = self._flow_gain * opening
         s = 1.0 if opening > 0.0 else (-1.0 if opening < 0.0 else 0.0)
         area, damping, stiffness, leak = self._area, self._damping, self._stiffness, self._leak

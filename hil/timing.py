@@ -25,14 +25,14 @@ class TimingStats:
     """Fixed-memory statistics of a stream of durations (lateness, jitter, latency), in seconds.
 
     Count, mean, min and max are exact. Percentiles come from a histogram with logarithmic bins,
-    :attr:`BINS_PER_DECADE` per decade from 100 ns to 1000 s, so a percentile is within about
-    ±0.6 % of the true sample value (clamped to [min, max]). Values below 100 ns, including zero
+    :attr:`BINS_PER_DECADE` per decade from 1 ns to 1000 s, so a percentile is within about
+    ±0.6 % of the true sample value (clamped to [min, max]). Values below 1 ns, including zero
     and negative values, fall into the first bin. :meth:`add` costs well under a microsecond and
     allocates nothing; memory does not grow with the number of samples.
     """
 
     BINS_PER_DECADE = 200
-    LOW_DECADE = -7  # 100 ns
+    LOW_DECADE = -9  # 1 ns
     HIGH_DECADE = 3  # 1000 s
 
     __slots__ = ("count", "total", "min", "max", "_hist", "_nbins")
@@ -56,8 +56,8 @@ class TimingStats:
             self.max = seconds
         if seconds < self.min:
             self.min = seconds
-        if seconds > 1e-7:
-            i = int((math.log10(seconds) + 7.0) * 200.0)  # -LOW_DECADE, BINS_PER_DECADE
+        if seconds > 1e-9:
+            i = int((math.log10(seconds) + 9.0) * 200.0)  # -LOW_DECADE, BINS_PER_DECADE
             if i >= self._nbins:
                 i = self._nbins - 1
             self._hist[i] += 1

@@ -194,11 +194,11 @@ def test_stats_exact_count_mean_max_and_percentiles():
 
 def test_stats_percentile_clamped_and_nonpositive_values():
     s = TimingStats()
-    for v in (0.0, -1e-6, 5e-8):
+    for v in (0.0, -1e-6, 5e-10):
         s.add(v)
     summ = s.summary()
     assert summ["min"] == -1e-6
-    assert summ["max"] == 5e-8
+    assert summ["max"] == 5e-10
     assert summ["p99"] <= summ["max"]
     s.add(2.0)
     assert s.summary()["max"] == 2.0
@@ -234,3 +234,12 @@ def test_realtime_priority_never_raises():
     assert isinstance(result, bool)
     assert try_realtime_priority(10_000) in (True, False)  # clamped or refused, no exception
     assert reset_normal_priority() in (True, False)
+
+
+def test_stats_resolve_sub_microsecond_lateness():
+    s = TimingStats()
+    for _ in range(99):
+        s.add(80e-9)  # a spinning pacer wakes within a clock read of the deadline
+    s.add(40e-6)
+    assert s.percentile(0.5) == pytest.approx(80e-9, rel=0.015)
+    assert s.percentile(1.0) == pytest.approx(40e-6)

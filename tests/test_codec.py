@@ -527,3 +527,11 @@ def test_fuzz_encode_never_raises(db):
     s = codec.stats
     assert s.tx_sent + s.tx_invalid == 3000
     assert s.tx_sent > 0 and s.tx_invalid > 0 and s.tx_clamped > 0
+
+
+def test_table_crc_is_in_use():
+    """The table CRC agreed with cantools at import (otherwise the slow fallback is used)."""
+    from hil.bus import codec
+
+    assert codec.crc8_profile2 is codec._crc8_fast
+    assert codec._crc8_cantools(bytes(range(8)), 0x22) == codec._crc8_fast(bytes(range(8)), 0x22)

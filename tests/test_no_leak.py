@@ -333,3 +333,45 @@ def test_udp_header_parser():
     ip6[6] = 58  # ICMPv6 (MLD, router solicitation): not UDP
     assert _udp_dport(eth + bytes(ip6) + udp) is None
     assert _udp_dport(b"\x00" * 12 + b"\x08\x00" + b"\x00" * 60) is None
+
+
+_LOOPBACK_ONLY_CHILD = r"""
+import can
+from hil.bus.config import open_bus, parse_bus_spec, with_fresh_port
+from hil.errors import BusConfigError
+try:
+    cfg = with_fresh_port(parse_bus_spec("udp_multicast:ff11::e45:6869:6c00"))
+    a, b = open_bus(cfg), open_bus(cfg)
+except BusConfigError as exc:
+    print("refused:", exc)
+else:
+    a.send(can.Message(arbitration_id=0x11, data=b"x", is_extended_id=False))
+    msg = b.recv(5.0)
+    print("delivered" if msg is not None and msg.arbitration_id == 0x11 else "lost")
+    a.shutdown(); b.shutdown()
+"""
+
+
+def _in_private_netns(setup: str, tmp_path) -> str:
+    if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("ip") is None:
+        pytest.skip("needs root, unshare and ip")
+    proc = subprocess.run(
+        ["unshare", "-n", "sh", "-c", f'{setup} && exec "$0" -c "$1"', sys.executable,
+         _LOOPBACK_ONLY_CHILD],
+        capture_output=True, text=True, timeout=60, env=_child_env(tmp_path),
+    )
+    if proc.returncode != 0 and "unshare" in proc.stderr:
+        pytest.skip(f"unshare -n failed: {proc.stderr.strip()}")
+    return proc.stdout
+
+
+def test_loopback_only_namespace_needs_a_group_route(tmp_path):
+    """With only lo, joining the group fails (no route): a BusConfigError with the fix."""
+    out = _in_private_netns("ip link set lo up", tmp_path)
+    assert "refused:" in out, out
+    assert "ip -6 route add ff11::/16 dev lo" in out
+
+
+def test_loopback_only_namespace_with_group_route_delivers(tmp_path):
+    out = _in_private_netns("ip link set lo up && ip -6 route add ff11::/16 dev lo", tmp_path)
+    assert out.strip() == "delivered", out

@@ -349,6 +349,15 @@ def with_fresh_port(cfg: BusConfig) -> BusConfig:
     return cfg.with_options(port=fresh_port())
 
 
+def _group_prefix(channel: str) -> str:
+    """The /16 route prefix of an IPv6 multicast group (``ff11::/16``), for hints."""
+    try:
+        addr = ipaddress.IPv6Address(channel or PYTHON_CAN_DEFAULT_GROUP)
+    except ValueError:
+        return "ff11::/16"
+    return f"{addr.packed[0]:02x}{addr.packed[1]:02x}::/16"
+
+
 def _hint(cfg: BusConfig, exc: BaseException) -> str:
     text = f"{exc} {exc.__cause__ or ''}".lower()
     chan = cfg.channel or ""
@@ -366,8 +375,9 @@ def _hint(cfg: BusConfig, exc: BaseException) -> str:
         if "msgpack" in text:
             return "udp_multicast needs msgpack: install python-can[multicast]"
         if "network is unreachable" in text or "could not connect" in text or "no such device" in text:
-            return ("no IPv6 multicast route; in a fresh network namespace bring loopback up "
-                    "first: ip link set lo up")
+            prefix = _group_prefix(chan)
+            return (f"no route for the multicast group, e.g. in a network namespace with only "
+                    f"loopback; add one: ip link set lo up && ip -6 route add {prefix} dev lo")
         if "address already in use" in text:
             return "another program holds the port without SO_REUSEPORT; pick another port"
         return "check the group address and the port"

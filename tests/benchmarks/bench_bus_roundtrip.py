@@ -4,7 +4,7 @@ The parent sends a ping frame on each tick of a 400 Hz pacer and waits for the e
 RTT is measured with perf_counter from before send() to the matching pong. udp_multicast hands a
 sender its own frames back, so both sides filter by arbitration ID.
 
-Usage: python tests/benchmarks/bench_bus_roundtrip.py [N=4000] [--rate HZ] [--fifo]
+Usage: python tests/benchmarks/bench_bus_roundtrip.py [N=4000] [--rate HZ] [--fifo] [--poll]
            [--bus SPEC] [--bus-option K=V] [--allow-network]
 Prints p50/p99/max and, as the last line, one JSON object for other scripts.
 Not a test: the figures depend on the machine and on VM stalls.
@@ -44,11 +44,15 @@ def echo(ns: argparse.Namespace) -> int:
     cfg = bus_config_from_args(ns)
     bus = open_bus(cfg, allow_network=ns.allow_network)
     print("ready", flush=True)
+    give_up = time.monotonic() + 30.0
     try:
         while True:
-            msg = bus.recv(timeout=30.0)
+            msg = bus.recv(timeout=0.0 if ns.poll else 30.0)
             if msg is None:
-                return 2  # parent gone
+                if not ns.poll or time.monotonic() > give_up:
+                    return 2  # parent gone
+                continue
+            give_up = time.monotonic() + 30.0
             if msg.arbitration_id == PING:
                 bus.send(can.Message(arbitration_id=PONG, data=msg.data, is_extended_id=False))
             elif msg.arbitration_id == STOP:
@@ -63,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=400.0, help="ping rate in Hz (default 400)")
     ap.add_argument("--timeout", type=float, default=0.02, help="pong timeout in s (default 0.02)")
     ap.add_argument("--fifo", action="store_true", help="try SCHED_FIFO in both processes")
+    ap.add_argument("--poll", action="store_true",
+                    help="busy-poll recv(timeout=0) in both processes instead of blocking")
     ap.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
     add_bus_arguments(ap)
     ns = ap.parse_args(argv)
@@ -76,8 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     child_args = [sys.executable, __file__, "--echo", *cfg.to_args(allow_network=ns.allow_network)]
-    if ns.fifo:
-        child_args.append("--fifo")
+    child_args += ["--fifo"] * ns.fifo + ["--poll"] * ns.poll
     child = subprocess.Popen(child_args, stdout=subprocess.PIPE, text=True)
     fifo = try_realtime_priority(10) if ns.fifo else False
     rtt = TimingStats()
@@ -101,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
                     if seq >= WARMUP:
                         lost += 1
                     break
-                msg = bus.recv(timeout=remaining)
+                msg = bus.recv(timeout=0.0 if ns.poll else remaining)
                 if msg is None or msg.arbitration_id != PONG:
                     continue
                 if bytes(msg.data) == payload:
@@ -120,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     s = rtt.summary()
     us = {k: (None if s[k] is None else s[k] * 1e6) for k in ("p50", "p99", "max", "mean", "min")}
     print(f"bus: {cfg.describe()}  rate: {ns.rate:g} Hz  round trips: {ns.n}  "
-          f"SCHED_FIFO: {'yes' if fifo else 'no'}")
+          f"SCHED_FIFO: {'yes' if fifo else 'no'}  recv: {'busy-poll' if ns.poll else 'blocking'}")
     if s["count"]:
         print(f"RTT p50 {us['p50']:.1f} µs   p99 {us['p99']:.1f} µs   max {us['max']:.1f} µs   "
               f"mean {us['mean']:.1f} µs   min {us['min']:.1f} µs   p99/p50 "
@@ -131,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         "bench": "bus_roundtrip", "bus": cfg.describe(), "interface": cfg.interface,
         "channel": cfg.channel, "rate_hz": ns.rate, "n": ns.n, "received": s["count"],
         "lost": lost, "late_pongs": late_pongs, "missed_periods": pacer.missed,
-        "sched_fifo": fifo, "rtt_p50_us": us["p50"], "rtt_p99_us": us["p99"],
+        "sched_fifo": fifo, "poll": ns.poll, "rtt_p50_us": us["p50"], "rtt_p99_us": us["p99"],
         "rtt_max_us": us["max"], "rtt_mean_us": us["mean"], "rtt_min_us": us["min"],
     }))
     return 0

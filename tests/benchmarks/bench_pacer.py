@@ -68,8 +68,8 @@ def main(argv: list[str] | None = None) -> int:
 
     if not args.json:
         done = [r for r in results if "skipped" not in r]
-        rows = [("lateness p50 [µs]", "p50_us", "{:.1f}"), ("lateness p99 [µs]", "p99_us", "{:.1f}"),
-                ("lateness max [µs]", "max_us", "{:.1f}"), ("lateness mean [µs]", "mean_us", "{:.1f}"),
+        rows = [("lateness p50 [µs]", "p50_us", "{:.2f}"), ("lateness p99 [µs]", "p99_us", "{:.2f}"),
+                ("lateness max [µs]", "max_us", "{:.1f}"), ("lateness mean [µs]", "mean_us", "{:.2f}"),
                 ("missed periods", "missed", "{:d}"), ("wake-ups", "wakeups", "{:d}"),
                 ("CPU [% of a core]", "cpu_percent", "{:.1f}")]
         print()
@@ -81,10 +81,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{r['mode']}: skipped ({r['skipped']})")
         by = {r["mode"]: r for r in done}
         if "sleep" in by and "spin" in by:
-            print(f"p99 ratio sleep/spin: {by['sleep']['p99_us'] / by['spin']['p99_us']:.1f}x")
+            print(f"p99 ratio sleep/spin: {by['sleep']['p99_us'] / by['spin']['p99_us']:.3g}x")
         if "spin" in by and "spin+fifo" in by:
             print(f"p99 ratio spin/spin+fifo: "
-                  f"{by['spin']['p99_us'] / by['spin+fifo']['p99_us']:.1f}x")
+                  f"{by['spin']['p99_us'] / by['spin+fifo']['p99_us']:.3g}x")
     print(json.dumps({"bench": "pacer", "rate_hz": args.rate, "seconds_per_mode": args.seconds,
                       "results": results}))
     return 0

@@ -1,0 +1,848 @@
+"""Telemetry recorder: a cheap hot path for the real-time loops, Rerun logging off the loop thread.
+
+Hot path
+--------
+A node asks its :class:`Telemetry` for a :class:`Group` of signals once, before its loop, and
+then calls ``grp.append(sim_time_ns, values)`` every step. ``append`` does one ``deque.append`` of
+``(seq, sim_time_ns, wall_time_ns, values)``: no Rerun call and no lock. The deque is bounded
+(``max_buffered_rows`` per group); when it is full the oldest rows are dropped, and the sequence
+numbers make every dropped row counted.
+
+A daemon thread wakes every ``period`` seconds (0.15 s by default), drains the deques, converts
+each group's rows to numpy and sends one ``RecordingStream.send_columns`` per entity, with two
+timelines: ``sim_time`` (a ``timedelta64[ns]`` duration, exact to the nanosecond) and
+``wall_time`` (a ``datetime64[ns]`` timestamp). Each sink has its own ``RecordingStream`` (same
+application and recording id), so a slow viewer cannot hold back a file. After every batch the
+thread flushes each stream with a timeout; a stream whose flush times out is marked unhealthy and
+the following batches for it are dropped (and counted) until a flush succeeds again, so neither
+this process nor Rerun's own queue grows without bound when a viewer is absent or slow. The loop
+thread never waits on Rerun.
+
+One recording from several processes
+------------------------------------
+Every process logs with application id ``ehs_hil`` and the same recording id; Rerun merges
+streams that share both into one recording. ``hil demo`` creates a :class:`TelemetrySession`,
+which picks the recording id, starts what has to live in the parent and gives each child the
+command-line arguments (:meth:`TelemetrySession.child_args`) that make it join:
+
+``spawn``
+    the parent starts the native viewer (``rerun --port 9876 --bind 127.0.0.1``, detached; an
+    already running viewer on that port is reused) and the children get ``connect=`` to it.
+``connect=URL``
+    the children get the same ``connect=URL``.
+``serve``
+    the parent starts ``rerun --serve-web --bind 127.0.0.1 --port G --web-viewer-port W`` in a
+    process group of its own and prints the browser URL; the children get ``connect=`` to its
+    gRPC port. (``rr.serve_web_viewer`` of rerun-sdk 0.41 binds 0.0.0.0, hence the CLI with
+    ``--bind``.) The server buffers the run for browsers that connect late and is stopped, as a
+    process group, by :meth:`TelemetrySession.finish`.
+``save=PATH.rrd``
+    two processes cannot append to one file. The parent creates a part directory next to PATH;
+    each child writes its own part file there (``part=DIR``), the parent writes a part holding
+    the default blueprint and the recording name, and :meth:`TelemetrySession.finish` merges all
+    parts into PATH with ``rerun rrd merge`` (the CLI bundled with rerun-sdk; if it is missing or
+    fails, the parts are re-logged into PATH through ``RrdReader`` and ``send_chunks``). The
+    result holds one recording store (one recording id, both nodes) and one blueprint store.
+
+In every case the blueprint is sent once, by the parent; the children get
+``--rerun-no-blueprint``.
+
+A single process (``hil simulate``, or one node run by hand) uses :func:`open_telemetry`
+directly; ``spawn`` and ``serve`` then start their helper process themselves, and ``save`` writes
+the file directly.
+"""
+
+from __future__ import annotations
+
+import atexit
+import itertools
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+import uuid
+import warnings
+from collections import deque
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from ..errors import HilError
+from .blueprint import APP_ID, SIM_TIMELINE, STATE, WALL_TIMELINE, default_blueprint, entity, series_style
+from .sinks import (
+    HelperProcess,
+    SinkSpec,
+    find_rerun_binary,
+    resolve_sink_specs,
+    serve_argv,
+    start_server,
+    start_viewer,
+    telemetry_options,
+    viewer_argv,
+)
+
+Notify = Callable[[str], None]
+
+_time_ns = time.time_ns
+
+DEFAULT_PERIOD_S = 0.15
+DEFAULT_MAX_BUFFERED_ROWS = 100_000
+DEFAULT_FLUSH_TIMEOUT_S = 1.0
+DEFAULT_CLOSE_TIMEOUT_S = 5.0
+_RETRY_FLUSH_TIMEOUT_S = 0.05
+_MAX_BUFFERED_STATES = 10_000
+
+
+def _stderr(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+# =============================================================================================
+# Null implementation (sink 'off')
+# =============================================================================================
+
+
+class NullGroup:
+    """Same API as :class:`Group`; does nothing."""
+
+    __slots__ = ("node", "signals", "entities")
+
+    def __init__(self, node: str, signals: Sequence[str]) -> None:
+        self.node = node
+        self.signals = tuple(signals)
+        self.entities = tuple(entity(node, s) for s in self.signals)
+
+    def append(self, sim_time_ns: int, values: Sequence[float]) -> None:
+        pass
+
+
+class NullTelemetry:
+    """Same API as :class:`Telemetry`; logs nothing (``--rerun off``)."""
+
+    enabled = False
+    recording_id: str | None = None
+    app_id = APP_ID
+
+    def group(self, node: str, signals: Sequence[str]) -> NullGroup:
+        return NullGroup(node, signals)
+
+    def state(self, node: str, sim_time_ns: int, text: str, level: str = "INFO") -> None:
+        pass
+
+    def stats(self) -> dict[str, Any]:
+        return {"rows_appended": 0, "rows_dropped": 0, "rows_buffered": 0, "sinks": {}}
+
+    def close(self, timeout: float | None = None) -> None:
+        pass
+
+    def __enter__(self) -> NullTelemetry:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# =============================================================================================
+# Group: the hot path
+# =============================================================================================
+
+
+class Group:
+    """A fixed set of scalar signals of one node, appended together at one sim time."""
+
+    __slots__ = ("node", "signals", "entities", "_dq", "_push", "_next", "_expected", "_styled",
+                 "dropped_rows", "bad_rows")
+
+    def __init__(self, node: str, signals: Sequence[str], max_rows: int) -> None:
+        self.node = node
+        self.signals = tuple(signals)
+        self.entities = tuple(entity(node, s) for s in self.signals)
+        self._dq: deque = deque(maxlen=max_rows)
+        self._push = self._dq.append
+        self._next = itertools.count().__next__
+        self._expected = 0  # sequence number of the next row the flusher expects
+        self._styled = False
+        self.dropped_rows = 0  # dropped here because the buffer was full
+        self.bad_rows = 0  # rows whose values did not have one float per signal
+
+    def append(self, sim_time_ns: int, values: Sequence[float]) -> None:
+        """Buffer one row: ``values[i]`` is the value of ``signals[i]`` at ``sim_time_ns`` (an int)."""
+        self._push((self._next(), sim_time_ns, _time_ns(), values))
+
+    # -- flusher side ---------------------------------------------------------------------
+    def _drain(self) -> list[tuple]:
+        dq = self._dq
+        n = len(dq)
+        if not n:
+            return []
+        pop = dq.popleft
+        rows = [pop() for _ in range(n)]
+        last = rows[-1][0]
+        self.dropped_rows += (last - self._expected + 1) - n
+        self._expected = last + 1
+        return rows
+
+    def _appended(self) -> int:
+        return self._expected + len(self._dq)
+
+
+# =============================================================================================
+# Telemetry
+# =============================================================================================
+
+
+@dataclass
+class _Stream:
+    label: str
+    kind: str  # "grpc" | "file"
+    rec: rr.RecordingStream
+    healthy: bool = True
+    sent_rows: int = 0
+    dropped_rows: int = 0
+    last_error: str | None = None
+    path: Path | None = None
+
+
+@dataclass
+class _Columns:
+    index: list
+    columns: list  # [(entity, ComponentColumnList)]
+    rows: int
+
+
+class Telemetry:
+    """Logs groups of scalars and node states to one or more Rerun sinks, off the caller's thread.
+
+    Create it with :func:`open_telemetry` or :meth:`TelemetrySession.open`. The loops call
+    :meth:`group` once and then only ``Group.append``; :meth:`state` for state changes.
+    """
+
+    enabled = True
+
+    def __init__(self, node: str, streams: list[_Stream], *, recording_id: str, app_id: str = APP_ID,
+                 period: float = DEFAULT_PERIOD_S, max_buffered_rows: int = DEFAULT_MAX_BUFFERED_ROWS,
+                 flush_timeout: float = DEFAULT_FLUSH_TIMEOUT_S,
+                 close_timeout: float = DEFAULT_CLOSE_TIMEOUT_S, notify: Notify | None = None) -> None:
+        if period <= 0:
+            raise ValueError("period must be positive")
+        if max_buffered_rows < 1:
+            raise ValueError("max_buffered_rows must be at least 1")
+        self.node = node
+        self.recording_id = recording_id
+        self.app_id = app_id
+        self.period = period
+        self.max_buffered_rows = max_buffered_rows
+        self.flush_timeout = flush_timeout
+        self.close_timeout = close_timeout
+        self._notify = notify or _stderr
+        self._streams = streams
+        self._groups: list[Group] = []
+        self._entities: set[str] = set()
+        self._groups_lock = threading.Lock()
+        self._states: deque = deque(maxlen=_MAX_BUFFERED_STATES)
+        self._push_state = self._states.append
+        self._state_next = itertools.count().__next__
+        self._state_expected = 0
+        self.dropped_states = 0
+        self._stop = threading.Event()
+        self._closed = False
+        self._on_close: list[Callable[[], object]] = []
+        self.cycles = 0
+        self.max_cycle_s = 0.0
+        self.errors: list[str] = []
+        _warm_up()
+        self._thread = threading.Thread(target=self._run, name=f"hil-telemetry-{node}", daemon=True)
+        self._thread.start()
+        atexit.register(self.close)
+
+    # -- API used by the nodes ------------------------------------------------------------
+    def group(self, node: str, signals: Sequence[str]) -> Group:
+        """A group of scalar signals logged at ``/<node>/<signal>``. Call before the loop starts."""
+        if self._closed:
+            raise HilError("telemetry is closed")
+        signals = tuple(signals)
+        if not signals:
+            raise HilError("a telemetry group needs at least one signal")
+        grp = Group(node, signals, self.max_buffered_rows)
+        with self._groups_lock:
+            clash = self._entities.intersection(grp.entities)
+            if clash or len(set(grp.entities)) != len(grp.entities):
+                raise HilError(f"telemetry entity logged by two groups: {', '.join(sorted(clash)) or signals}")
+            self._entities.update(grp.entities)
+            self._groups.append(grp)
+        return grp
+
+    def state(self, node: str, sim_time_ns: int, text: str, level: str = "INFO") -> None:
+        """Log the node's state as text at ``/<node>/state`` (cheap; sent by the flusher)."""
+        self._push_state((self._state_next(), sim_time_ns, _time_ns(), node, str(text), level))
+
+    def stats(self) -> dict[str, Any]:
+        with self._groups_lock:
+            groups = list(self._groups)
+        return {
+            "rows_appended": sum(g._appended() for g in groups),
+            "rows_dropped": sum(g.dropped_rows for g in groups),
+            "rows_bad": sum(g.bad_rows for g in groups),
+            "rows_buffered": sum(len(g._dq) for g in groups),
+            "states_dropped": self.dropped_states,
+            "cycles": self.cycles,
+            "max_cycle_s": self.max_cycle_s,
+            "errors": list(self.errors),
+            "sinks": {s.label: {"healthy": s.healthy, "sent_rows": s.sent_rows,
+                                "dropped_rows": s.dropped_rows, "last_error": s.last_error}
+                      for s in self._streams},
+        }
+
+    @property
+    def sinks(self) -> list[str]:
+        return [s.label for s in self._streams]
+
+    def close(self, timeout: float | None = None) -> None:
+        """Send what is buffered, flush and close every sink. Idempotent.
+
+        Waits at most about ``timeout`` seconds (default: enough for the flush and disconnect
+        timeouts); a sink that is still busy then is left to finish in the background.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        atexit.unregister(self.close)
+        self._stop.set()
+        if timeout is None:
+            timeout = 2 * self.close_timeout + 60.0 * any(s.kind == "file" for s in self._streams) + 2.0
+        self._thread.join(timeout)
+        if self._thread.is_alive():
+            self._notify(f"telemetry: sinks of {self.node!r} still busy after {timeout:.0f} s; not waiting")
+        st = self.stats()
+        dropped = st["rows_dropped"] + sum(s.dropped_rows for s in self._streams)
+        if dropped or st["rows_bad"]:
+            parts = [f"{s.label}: {s.dropped_rows} rows" for s in self._streams if s.dropped_rows]
+            if st["rows_dropped"]:
+                parts.append(f"buffer full: {st['rows_dropped']} rows")
+            if st["rows_bad"]:
+                parts.append(f"malformed: {st['rows_bad']} rows")
+            self._notify(f"telemetry: {self.node!r} dropped telemetry ({'; '.join(parts)})")
+        for callback in self._on_close:
+            callback()
+
+    def __enter__(self) -> Telemetry:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- flusher thread ---------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            while not self._stop.wait(self.period):
+                self._cycle(self.flush_timeout)
+            self._cycle(None)
+        except BaseException as exc:  # never let the flusher die silently
+            self._error(f"telemetry flusher of {self.node!r} failed: {exc!r}")
+        finally:
+            self._shutdown_streams()
+
+    def _error(self, msg: str) -> None:
+        if len(self.errors) < 20:
+            self.errors.append(msg)
+        if len(self.errors) <= 3:
+            self._notify(msg)
+
+    def _cycle(self, flush_timeout: float | None) -> None:
+        """One flush: drain, convert, send, check each stream. ``None`` is the final flush."""
+        started = time.perf_counter()
+        with self._groups_lock:
+            groups = list(self._groups)
+        for g in groups:
+            if not g._styled:
+                g._styled = True
+                self._send_styles(g)
+        batches = [(g, rows) for g in groups if (rows := g._drain())]
+        states = self._drain_states()
+        live = [s for s in self._streams if s.healthy]
+        n_rows = sum(len(rows) for _, rows in batches)
+        for s in self._streams:
+            if not s.healthy:
+                s.dropped_rows += n_rows
+        if live:
+            for g, rows in batches:
+                try:
+                    cols = self._convert(g, rows)
+                except Exception as exc:
+                    self._error(f"telemetry: cannot convert rows of {g.entities[0]}...: {exc!r}")
+                    continue
+                if cols is None:
+                    continue
+                for path, column in cols.columns:
+                    for s in live:
+                        s.rec.send_columns(path, indexes=cols.index, columns=column)
+                    time.sleep(0)  # let the real-time thread take the GIL between entities
+                for s in live:
+                    s.sent_rows += cols.rows
+            if states:
+                self._send_states(states, live)
+        for s in self._streams:
+            self._check(s, flush_timeout)
+        self.cycles += 1
+        self.max_cycle_s = max(self.max_cycle_s, time.perf_counter() - started)
+
+    def _check(self, s: _Stream, flush_timeout: float | None) -> None:
+        if flush_timeout is None:  # final flush
+            timeout = 60.0 if s.kind == "file" else self.close_timeout
+        else:
+            timeout = flush_timeout if s.healthy else _RETRY_FLUSH_TIMEOUT_S
+        try:
+            s.rec.flush(timeout_sec=timeout)
+        except Exception as exc:
+            s.last_error = str(exc)
+            if s.healthy:
+                s.healthy = False
+                self._notify(f"telemetry: sink {s.label} is not keeping up ({exc}); "
+                             "dropping its telemetry until it catches up")
+            return
+        if not s.healthy:
+            s.healthy = True
+            self._notify(f"telemetry: sink {s.label} caught up again")
+
+    def _drain_states(self) -> list[tuple]:
+        dq = self._states
+        n = len(dq)
+        if not n:
+            return []
+        rows = [dq.popleft() for _ in range(n)]
+        last = rows[-1][0]
+        self.dropped_states += (last - self._state_expected + 1) - n
+        self._state_expected = last + 1
+        return rows
+
+    def _convert(self, g: Group, rows: list[tuple]) -> _Columns | None:
+        k = len(g.entities)
+        n = len(rows)
+        _, t, w, v = zip(*rows)
+        try:
+            vals = np.array(v, dtype=np.float64)
+        except (ValueError, TypeError):
+            vals = None
+        if vals is None or vals.shape != (n, k):
+            keep = [i for i, row in enumerate(v) if _row_ok(row, k)]
+            g.bad_rows += n - len(keep)
+            if not keep:
+                return None
+            t = [t[i] for i in keep]
+            w = [w[i] for i in keep]
+            vals = np.array([v[i] for i in keep], dtype=np.float64)
+            n = len(keep)
+        t_ns = np.fromiter(t, dtype=np.int64, count=n)
+        w_ns = np.fromiter(w, dtype=np.int64, count=n)
+        index = [rr.TimeColumn(SIM_TIMELINE, duration=t_ns.view("timedelta64[ns]")),
+                 rr.TimeColumn(WALL_TIMELINE, timestamp=w_ns.view("datetime64[ns]"))]
+        by_signal = np.ascontiguousarray(vals.T)
+        columns = [(path, rr.Scalars.columns(scalars=by_signal[j])) for j, path in enumerate(g.entities)]
+        return _Columns(index, columns, n)
+
+    def _send_styles(self, g: Group) -> None:
+        for path in g.entities:
+            name, colour = series_style(path)
+            style = rr.SeriesLines(names=[name], colors=[colour]) if colour else rr.SeriesLines(names=[name])
+            for s in self._streams:
+                s.rec.log(path, style, static=True)
+
+    def _send_states(self, states: list[tuple], live: list[_Stream]) -> None:
+        by_node: dict[str, list[tuple]] = {}
+        for row in states:
+            by_node.setdefault(row[3], []).append(row)
+        for node, rows in by_node.items():
+            t_ns = np.array([r[1] for r in rows], dtype=np.int64)
+            w_ns = np.array([r[2] for r in rows], dtype=np.int64)
+            index = [rr.TimeColumn(SIM_TIMELINE, duration=t_ns.view("timedelta64[ns]")),
+                     rr.TimeColumn(WALL_TIMELINE, timestamp=w_ns.view("datetime64[ns]"))]
+            columns = rr.TextLog.columns(text=[r[4] for r in rows], level=[r[5] for r in rows])
+            for s in live:
+                s.rec.send_columns(entity(node, STATE), indexes=index, columns=columns)
+
+    def _shutdown_streams(self) -> None:
+        # files first: a gRPC sink whose server is gone can take seconds to give up
+        for s in sorted(self._streams, key=lambda s: s.kind != "file"):
+            try:
+                s.rec.disconnect()
+            except Exception as exc:
+                self._error(f"telemetry: closing {s.label} failed: {exc!r}")
+
+
+def _row_ok(row: object, k: int) -> bool:
+    try:
+        return len(row) == k and all(isinstance(x, (int, float, np.floating, np.integer)) for x in row)  # type: ignore[arg-type]
+    except TypeError:
+        return False
+
+
+_warmed_up = False
+
+
+def _warm_up() -> None:
+    """Pay pyarrow's and rerun's first-call costs (~20 ms) now, not in the flusher mid-run."""
+    global _warmed_up
+    if _warmed_up:
+        return
+    t = np.zeros(1, dtype=np.int64)
+    rr.TimeColumn(SIM_TIMELINE, duration=t.view("timedelta64[ns]"))
+    rr.TimeColumn(WALL_TIMELINE, timestamp=t.view("datetime64[ns]"))
+    rr.Scalars.columns(scalars=np.zeros(1))
+    rr.TextLog.columns(text=["x"], level=["INFO"])
+    _warmed_up = True
+
+
+# =============================================================================================
+# opening
+# =============================================================================================
+
+
+def _new_stream(app_id: str, recording_id: str) -> rr.RecordingStream:
+    return rr.RecordingStream(app_id, recording_id=recording_id, make_default=False,
+                              make_thread_default=False, default_enabled=True)
+
+
+_part_counter = itertools.count(1)
+
+
+def _make_streams(node: str, specs: Sequence[SinkSpec], recording_id: str, app_id: str,
+                  send_blueprint: bool) -> list[_Stream]:
+    blueprint = default_blueprint() if send_blueprint else None
+    streams: list[_Stream] = []
+    try:
+        for spec in specs:
+            rec = _new_stream(app_id, recording_id)
+            if spec.kind == "connect":
+                rec.set_sinks(rr.GrpcSink(spec.url), default_blueprint=blueprint)
+                streams.append(_Stream(f"connect={spec.url}", "grpc", rec))
+            elif spec.kind == "save":
+                assert spec.path is not None
+                rec.set_sinks(rr.FileSink(spec.path), default_blueprint=blueprint)
+                streams.append(_Stream(f"save={spec.path}", "file", rec, path=spec.path))
+            elif spec.kind == "part":
+                assert spec.path is not None
+                safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in node) or "node"
+                path = spec.path / f"{safe}-{os.getpid()}-{next(_part_counter)}.rrd"
+                rec.set_sinks(rr.FileSink(path))
+                streams.append(_Stream(f"part={path}", "file", rec, path=path))
+            else:
+                raise HilError(f"internal: sink {spec} must be resolved by a TelemetrySession")
+    except Exception:
+        for s in streams:
+            s.rec.disconnect()
+        raise
+    return streams
+
+
+def open_telemetry(node: str, specs: Iterable[str | SinkSpec] | None, recording_id: str | None = None,
+                   app_id: str = APP_ID, *, send_blueprint: bool = True, notify: Notify | None = None,
+                   **options: Any) -> Telemetry | NullTelemetry:
+    """Telemetry for one process.
+
+    ``specs`` are ``--rerun`` values (strings or :class:`SinkSpec`); empty means the default rule.
+    A child of ``hil demo`` gets them, and ``recording_id``/``app_id``, from
+    :meth:`TelemetrySession.child_args` (see :func:`telemetry_from_args`). ``spawn`` and ``serve``
+    start their helper process here, owned by the returned object and handled by its ``close``.
+    ``options`` go to :class:`Telemetry` (``period``, ``max_buffered_rows``, ``flush_timeout``,
+    ``close_timeout``).
+    """
+    parsed = resolve_sink_specs(specs)
+    if all(s.kind == "off" for s in parsed):
+        return NullTelemetry()
+    if any(s.kind in ("spawn", "serve") for s in parsed):
+        session = TelemetrySession(parsed, recording_id, app_id, notify=notify)
+        try:
+            tel = session.open(node, **options)
+        except BaseException:
+            session.finish()
+            raise
+        tel._on_close.append(session.finish)
+        return tel
+    recording_id = recording_id or str(uuid.uuid4())
+    streams = _make_streams(node, parsed, recording_id, app_id, send_blueprint)
+    if send_blueprint:
+        for s in streams:
+            s.rec.send_recording_name(_recording_name())
+    tel = Telemetry(node, streams, recording_id=recording_id, app_id=app_id, notify=notify, **options)
+    if notify is None:
+        notify = _stderr
+    saved = [s.path for s in streams if s.label.startswith("save=")]
+    if saved:
+        tel._on_close.append(lambda: [notify(f"telemetry saved to {p}; open it with: rerun {p}") for p in saved])
+    return tel
+
+
+def telemetry_from_args(node: str, args: Any, **options: Any) -> Telemetry | NullTelemetry:
+    """:func:`open_telemetry` from a namespace filled by :func:`add_telemetry_arguments`."""
+    opts = telemetry_options(args)
+    return open_telemetry(node, opts.specs, opts.recording_id, opts.app_id,
+                          send_blueprint=opts.send_blueprint, **options)
+
+
+def _recording_name() -> str:
+    return f"ehs_hil {datetime.now().strftime('%Y-%m-%d %H:%M:%S')}"
+
+
+# =============================================================================================
+# the parent side: one recording for several processes
+# =============================================================================================
+
+
+@dataclass
+class _ParentStream:
+    label: str
+    rec: rr.RecordingStream
+
+
+class TelemetrySession:
+    """The parent's side of one recording shared by several processes (see the module docstring).
+
+    ``TelemetrySession.for_parent(specs)`` starts what must live in the parent (viewer, server,
+    part directory), :meth:`child_args` are the arguments that make a child join, :meth:`open`
+    gives in-process telemetry that joins too, :meth:`finish` closes everything (merging part
+    files into the ``save=`` file, stopping servers). Use it as a context manager.
+    """
+
+    def __init__(self, specs: Iterable[str | SinkSpec] | None, recording_id: str | None = None,
+                 app_id: str = APP_ID, *, notify: Notify | None = None,
+                 viewer_argv: Callable[[str, int], list[str]] = viewer_argv,
+                 serve_argv: Callable[..., list[str]] = serve_argv, merge_with_cli: bool = True) -> None:
+        self.specs = resolve_sink_specs(specs)
+        self.recording_id = recording_id or str(uuid.uuid4())
+        self.app_id = app_id
+        self.notify = notify or _stderr
+        self.viewer_argv = viewer_argv
+        self.serve_argv = serve_argv
+        self.merge_with_cli = merge_with_cli
+        self.web_url: str | None = None
+        self.grpc_urls: list[str] = []
+        self.save_paths: list[Path] = []
+        self.part_dir: Path | None = None
+        self.viewer_process: HelperProcess | None = None
+        self.servers: list[HelperProcess] = []
+        self._child_specs: list[SinkSpec] = []
+        self._parent_streams: list[_ParentStream] = []
+        self._opened: list[Telemetry] = []
+        self._finished = False
+        try:
+            self._start()
+        except BaseException:
+            self._stop_helpers()
+            raise
+
+    @classmethod
+    def for_parent(cls, specs: Iterable[str | SinkSpec] | None, recording_id: str | None = None,
+                   app_id: str = APP_ID, **kwargs: Any) -> TelemetrySession:
+        return cls(specs, recording_id, app_id, **kwargs)
+
+    # -- setup ------------------------------------------------------------------------------
+    def _start(self) -> None:
+        urls: list[str] = []
+        parts: list[Path] = []
+        for spec in self.specs:
+            if spec.kind == "spawn":
+                url, proc = start_viewer(argv_factory=self.viewer_argv)
+                if proc is None:
+                    self.notify(f"telemetry: using the Rerun viewer already listening at {url}")
+                else:
+                    self.viewer_process = proc
+                urls.append(url)
+            elif spec.kind == "serve":
+                url, web, proc = start_server(argv_factory=self.serve_argv)
+                self.servers.append(proc)
+                self.web_url = web
+                urls.append(url)
+                self.notify(f"telemetry: open {web} in a browser (gRPC at {url})")
+            elif spec.kind == "connect":
+                urls.append(spec.url)  # type: ignore[arg-type]
+            elif spec.kind == "save":
+                self.save_paths.append(spec.path)  # type: ignore[arg-type]
+            elif spec.kind == "part":
+                parts.append(spec.path)  # type: ignore[arg-type]
+        self.grpc_urls = list(dict.fromkeys(urls))
+        if self.save_paths:
+            first = self.save_paths[0]
+            self.part_dir = first.parent / f".{first.stem}.parts-{self.recording_id[:8]}"
+            try:
+                self.part_dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise HilError(f"cannot create {self.part_dir}: {exc.strerror or exc}") from None
+            parts.insert(0, self.part_dir)
+        self._child_specs = [SinkSpec("connect", url=u) for u in self.grpc_urls]
+        self._child_specs += [SinkSpec("part", path=p) for p in dict.fromkeys(parts)]
+        if not self._child_specs:
+            self._child_specs = [SinkSpec("off")]
+            return
+        # the parent's own streams carry the blueprint and the recording name
+        blueprint = default_blueprint()
+        targets: list[tuple[str, Any]] = [(f"connect={u}", rr.GrpcSink(u)) for u in self.grpc_urls]
+        if self.part_dir is not None:
+            targets.append((f"part={self.part_dir}", rr.FileSink(self.part_dir / "_session.rrd")))
+        name = _recording_name()
+        for label, sink in targets:
+            rec = _new_stream(self.app_id, self.recording_id)
+            rec.set_sinks(sink, default_blueprint=blueprint)
+            rec.send_recording_name(name)
+            self._parent_streams.append(_ParentStream(label, rec))
+
+    # -- API -------------------------------------------------------------------------------
+    @property
+    def child_specs(self) -> list[SinkSpec]:
+        return list(self._child_specs)
+
+    def child_args(self) -> list[str]:
+        """Command-line arguments that make a child process join this recording."""
+        args: list[str] = []
+        for spec in self._child_specs:
+            args += ["--rerun", spec.to_arg()]
+        args += ["--rerun-recording-id", self.recording_id, "--rerun-app-id", self.app_id,
+                 "--rerun-no-blueprint"]
+        return args
+
+    def open(self, node: str, **options: Any) -> Telemetry | NullTelemetry:
+        """Telemetry in this process that joins the recording like a child would."""
+        if self._finished:
+            raise HilError("telemetry session is finished")
+        tel = open_telemetry(node, self._child_specs, self.recording_id, self.app_id,
+                             send_blueprint=False, notify=self.notify, **options)
+        if isinstance(tel, Telemetry):
+            self._opened.append(tel)
+        return tel
+
+    def hold(self, poll_s: float = 0.5) -> None:
+        """While ``serve`` is active: keep serving until Ctrl-C (or the server exits)."""
+        if not self.servers:
+            return
+        self.notify(f"telemetry: still serving {self.web_url}; press Ctrl-C to stop")
+        try:
+            while all(p.alive() for p in self.servers):
+                time.sleep(poll_s)
+        except KeyboardInterrupt:
+            pass
+
+    def finish(self, timeout: float = DEFAULT_CLOSE_TIMEOUT_S) -> list[Path]:
+        """Close in-process telemetry, the parent's streams, merge part files, stop servers.
+
+        Call it after the children have exited. Returns the ``.rrd`` files written. Idempotent.
+        """
+        if self._finished:
+            return list(self.save_paths)
+        self._finished = True
+        try:
+            for tel in self._opened:
+                tel.close()
+            for ps in self._parent_streams:
+                try:
+                    ps.rec.flush(timeout_sec=timeout)
+                except Exception as exc:
+                    self.notify(f"telemetry: {ps.label}: {exc}")
+            _disconnect_all([ps.rec for ps in self._parent_streams], timeout)
+            self._parent_streams.clear()
+            if self.part_dir is not None:
+                self._merge_parts()
+        finally:
+            self._stop_helpers()
+        return list(self.save_paths)
+
+    def __enter__(self) -> TelemetrySession:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.finish()
+
+    # -- internals ---------------------------------------------------------------------------
+    def _merge_parts(self) -> None:
+        assert self.part_dir is not None
+        parts = sorted(self.part_dir.glob("*.rrd"))
+        out = self.save_paths[0]
+        merge_recordings(parts, out, app_id=self.app_id, recording_id=self.recording_id,
+                         use_cli=self.merge_with_cli, notify=self.notify)
+        for extra in self.save_paths[1:]:
+            try:
+                shutil.copyfile(out, extra)
+            except OSError as exc:
+                raise HilError(f"cannot write {extra}: {exc.strerror or exc}") from None
+        shutil.rmtree(self.part_dir, ignore_errors=True)
+        for p in self.save_paths:
+            self.notify(f"telemetry saved to {p}; open it with: rerun {p}")
+
+    def _stop_helpers(self) -> None:
+        for proc in self.servers:
+            proc.stop()
+        # the spawned native viewer is the user's window: it stays open
+
+
+def _disconnect_all(recs: Sequence[rr.RecordingStream], timeout: float) -> None:
+    """Disconnect streams; one whose gRPC server is gone may take seconds, so bound the wait."""
+    threads = [threading.Thread(target=r.disconnect, daemon=True) for r in recs]
+    for t in threads:
+        t.start()
+    deadline = time.monotonic() + timeout
+    for t in threads:
+        t.join(max(0.0, deadline - time.monotonic()))
+
+
+# =============================================================================================
+# merging part files
+# =============================================================================================
+
+
+def merge_recordings(parts: Sequence[Path], out: Path, *, app_id: str = APP_ID, recording_id: str,
+                     use_cli: bool = True, notify: Notify | None = None) -> Path:
+    """Merge ``.rrd`` part files into ``out`` (recording and blueprint stores).
+
+    Uses ``rerun rrd merge --continue-on-error``; without the CLI (or if it fails) the recording
+    chunks are re-logged through ``RrdReader``/``send_chunks`` with a fresh default blueprint.
+    """
+    notify = notify or _stderr
+    parts = [Path(p) for p in parts]
+    if not parts:
+        raise HilError(f"no telemetry part files to merge into {out}")
+    out = Path(out)
+    tmp = out.with_name(f".{out.stem}.merging.rrd")
+    binary = find_rerun_binary() if use_cli else None
+    if binary is not None:
+        env = dict(os.environ, RUST_LOG=os.environ.get("RUST_LOG", "warn"))
+        try:
+            proc = subprocess.run([binary, "rrd", "merge", "--continue-on-error", "-o", str(tmp),
+                                   *map(str, parts)], stdin=subprocess.DEVNULL, capture_output=True,
+                                  text=True, timeout=600, env=env)
+            if proc.returncode == 0 and tmp.is_file():
+                os.replace(tmp, out)
+                return out
+            notify(f"telemetry: 'rerun rrd merge' failed (status {proc.returncode}): "
+                   f"{proc.stderr.strip()[-500:]}; merging in Python instead")
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            notify(f"telemetry: 'rerun rrd merge' failed ({exc}); merging in Python instead")
+    _merge_python(parts, tmp, app_id=app_id, recording_id=recording_id)
+    os.replace(tmp, out)
+    return out
+
+
+def _merge_python(parts: Sequence[Path], out: Path, *, app_id: str, recording_id: str) -> None:
+    from rerun.chunk import RrdReader
+
+    rec = _new_stream(app_id, recording_id)
+    rec.set_sinks(rr.FileSink(out), default_blueprint=default_blueprint())
+    try:
+        for part in parts:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                try:
+                    reader = RrdReader(part)
+                    stores = reader.recordings()
+                except Exception:
+                    continue  # an unreadable part (a child killed while opening it)
+                for store in stores:
+                    if store.recording_id == recording_id:
+                        rec.send_chunks(reader.stream(store=store))
+        rec.flush()
+    finally:
+        rec.disconnect()

@@ -12,9 +12,9 @@ import sys
 
 from .. import __version__
 from ..errors import HilError
-from . import simulate
+from . import controller, plant, simulate
 
-SUBCOMMANDS = [simulate]
+SUBCOMMANDS = [simulate, plant, controller]
 
 
 def build_parser() -> argparse.ArgumentParser:

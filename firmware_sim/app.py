@@ -1,0 +1,82 @@
+"""The firmware application: node state machine, sensor watchdog and the control step, no I/O.
+
+Like a controller in ros2_control, it is called in a read -> update -> write cycle by a thin shell
+(the CAN node in :mod:`hil.nodes.controller`, or a test): the shell hands it decoded sensor samples
+(:meth:`FirmwareApp.on_sensors`), calls :meth:`FirmwareApp.update` once per control period and puts
+the returned command on the bus. The shell owns the clock and the bus; this class owns everything a
+controller decides.
+
+Node states follow the DBC's NodeState value table: Booting until the first valid sensor sample,
+Running, FailSafe while sensor samples are stale (none for ``stale_after_periods`` control periods):
+the output is then the defined fail-safe voltage and the adaptation is frozen, so stale data never
+trains the estimator. Fresh samples bring it back to Running.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from .control_law import ControllerParams, Diagnostics, Reference, Sensors, initial_state, step
+
+BOOTING, RUNNING, FAULT, FAILSAFE, STOPPED = "Booting", "Running", "Fault", "FailSafe", "Stopped"
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    params: ControllerParams
+    trajectory: object  # has sample(t) -> (x_d, x_d', x_d'', x_d''')
+    stale_after_periods: int = 4  # control periods without a fresh sensor sample before fail-safe
+    failsafe_voltage_v: float = 0.0  # a closed valve holds the load
+
+
+class Command(NamedTuple):
+    u: float  # valve voltage to send, V
+    sensor_counter: int  # alive counter of the sensor sample it was computed from
+    reference: tuple[float, float, float, float]
+    sensors: Sensors | None  # the sample used (None when none was fresh)
+    diagnostics: Diagnostics | None  # None when the output is the fail-safe voltage
+
+
+class FirmwareApp:
+    def __init__(self, config: FirmwareConfig) -> None:
+        self.config = config
+        self.state = BOOTING
+        self.control_state = initial_state(config.params)
+        self.stale_sensor_fault = False
+        self.stale_events = 0  # transitions into fail-safe
+        self._sample: Sensors | None = None
+        self._counter = 0
+        self._fresh = False
+        self._periods_without_sample = 0
+
+    def on_sensors(self, x: float, x_dot: float, x_ddot: float, counter: int) -> None:
+        """A valid sensor sample arrived (the shell has checked CRC, counter and range)."""
+        self._sample = Sensors(x, x_dot, x_ddot)
+        self._counter = counter
+        self._fresh = True
+
+    def update(self, t: float) -> Command:
+        """One control period at reference time ``t``: the command to send."""
+        cfg = self.config
+        ref = cfg.trajectory.sample(t)
+        if self._fresh:
+            self._fresh = False
+            self._periods_without_sample = 0
+            if self.state != RUNNING:
+                self.state = RUNNING
+                self.stale_sensor_fault = False
+            y = self._sample
+            u, self.control_state, diag = step(cfg.params, self.control_state, y, Reference(*ref))
+            return Command(u, self._counter, ref, y, diag)
+        self._periods_without_sample += 1
+        if self.state == RUNNING and self._periods_without_sample >= cfg.stale_after_periods:
+            self.state = FAILSAFE
+            self.stale_sensor_fault = True
+            self.stale_events += 1
+        if self.state == RUNNING:
+            # A single late sample: hold the last one for this period (zero-order hold).
+            y = self._sample
+            u, self.control_state, diag = step(cfg.params, self.control_state, y, Reference(*ref))
+            return Command(u, self._counter, ref, y, diag)
+        return Command(cfg.failsafe_voltage_v, self._counter, ref, None, None)

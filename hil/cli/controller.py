@@ -1,0 +1,39 @@
+"""``hil controller``: run the controller firmware node on a CAN bus."""
+
+from __future__ import annotations
+
+from ..bus.config import add_bus_arguments, bus_config_from_args
+from ..nodes.controller import ControllerNode, ControllerNodeConfig
+from ..nodes.runner import add_node_arguments, run_node
+from ..scenario import load_scenario
+from ..telemetry import add_telemetry_arguments, telemetry_from_args
+from .common import add_scenario_argument
+
+
+def add_subparser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "controller", help="run the controller firmware node on a CAN bus",
+        description="Run the adaptive fuzzy controller firmware at the control rate: read sensor frames, send "
+                    "valve commands. Runs alone against any bus, e.g. against a real servo valve.")
+    add_scenario_argument(p)
+    add_bus_arguments(p)
+    add_node_arguments(p)
+    p.add_argument("--no-compensation", action="store_true", help="run without the fuzzy dead-zone compensation")
+    p.add_argument("--stale-after", type=int, default=4, metavar="N",
+                   help="go to the fail-safe output after N control periods without a valid sensor frame (default 4)")
+    add_telemetry_arguments(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    scenario = load_scenario(args.scenario)
+    args.bus_config = bus_config_from_args(args)
+    if args.stale_after < 1:
+        from ..errors import HilError
+
+        raise HilError("--stale-after must be at least 1")
+    cfg = ControllerNodeConfig(scenario=scenario, duration_s=args.duration or scenario.spec.run.duration_s,
+                               lockstep=args.lockstep, compensation=False if args.no_compensation else None,
+                               stale_after_periods=args.stale_after, busy_poll=args.busy_poll)
+    tel = telemetry_from_args("controller", args)
+    return run_node("controller", args, lambda port: ControllerNode(cfg, port, tel), tel)

@@ -1,0 +1,232 @@
+"""The controller firmware node: the firmware application behind a CAN interface.
+
+Real time (the default): a 400 Hz loop on the wall clock. Each period it takes the newest valid
+sensor sample; a sample counts as this period's when it arrived at most ``sample_max_age_s`` before
+the period began, otherwise the node waits up to ``sample_window_s`` for one (the plant publishes at
+twice the control rate, on a grid shared through ``epoch``, so this picks the sample taken at the
+start of the period, and the plant gets its command within the same plant step). Then
+:meth:`FirmwareApp.update` decides the command, which is sent at once. If no valid sample comes for
+``stale_after_periods`` periods the firmware outputs its fail-safe voltage and reports a stale-sensor
+fault (see :mod:`firmware_sim.app`).
+
+Lockstep: one control step per sensor frame received, as fast as they come; the reference time is
+the step index times the control period, so the run is deterministic.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware_sim.app import BOOTING, FAILSAFE, STOPPED, FirmwareApp, FirmwareConfig
+
+from ..errors import NodeFailure
+from ..scenario import Scenario
+from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS
+from ..timing import Pacer
+from .port import EMPTY, BusPort, RateMeter
+
+LOG = logging.getLogger(__name__)
+
+RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "x_d", "u", "u_hat", "d_hat", "e", "sensor_counter", "fresh")
+
+
+@dataclass(frozen=True)
+class ControllerNodeConfig:
+    scenario: Scenario
+    duration_s: float
+    lockstep: bool = False
+    epoch: float | None = None  # perf_counter time of control step 0; None: start now
+    compensation: bool | None = None  # None: as the scenario says
+    stale_after_periods: int = 4
+    failsafe_voltage_v: float = 0.0
+    sample_max_age_s: float = 0.5e-3
+    sample_window_s: float = 0.7e-3
+    reply_timeout_s: float = 2.0  # lockstep: sensor frames silent this long means the plant is gone
+    start_wait_s: float = 10.0
+    busy_poll: bool = False
+
+
+class ControllerNode:
+    def __init__(self, cfg: ControllerNodeConfig, port: BusPort, telemetry, clock=time.perf_counter) -> None:
+        s = cfg.scenario
+        self.cfg = cfg
+        self.port = port
+        self.clock = clock
+        self.tel = telemetry
+        self.app = FirmwareApp(FirmwareConfig(
+            params=s.controller_params(cfg.compensation), trajectory=s.trajectory(),
+            stale_after_periods=cfg.stale_after_periods, failsafe_voltage_v=cfg.failsafe_voltage_v))
+        self.T = s.control_dt
+        self.n_steps = int(round(cfg.duration_s / self.T))
+        codec = port.codec
+        self.status_every = max(1, round(codec.cycle_time_s("ControllerStatus") / self.T))
+        self.heartbeat_every = max(1, round(codec.cycle_time_s("ControllerHeartbeat") / self.T))
+        choices = codec.message("ControllerHeartbeat").get_signal_by_name("NodeState").choices
+        self.state_value = {str(name): value for value, name in choices.items()}
+        self.rows: list[tuple] = []
+        self.steps_done = 0
+        self.overruns = 0
+        self.late_samples = 0  # periods that had to use an older sample
+        self.plant_state = None
+        self.pacer: Pacer | None = None
+        self.rate = RateMeter(port, codec.bitrate)
+        self.state_changes: list[tuple[float, str]] = [(0.0, BOOTING)]
+        self._reported_state = BOOTING
+        self._fresh = False
+        self._sample_stamp = 0.0
+        self._main = telemetry.group(CONTROLLER, CONTROLLER_SIGNALS[:6])
+        self._timing = telemetry.group(CONTROLLER, CONTROLLER_SIGNALS[6:])
+
+    # ------------------------------------------------------------------ bus
+
+    def _handle(self, decoded) -> bool:
+        name, sig = decoded
+        if name == "PlantSensors":
+            self.app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], int(sig["E2E_Counter"]))
+            self._fresh = True
+            self._sample_stamp = self.port.last_timestamp
+            return True
+        if name == "PlantHeartbeat":
+            self.plant_state = int(sig["NodeState"])
+        return False
+
+    def _drain(self) -> None:
+        while (decoded := self.port.poll(0.0)) is not EMPTY:
+            if decoded:
+                self._handle(decoded)
+
+    def _wait_sample(self, deadline: float) -> bool:
+        port, clock, spin = self.port, self.clock, self.cfg.busy_poll
+        while True:
+            remaining = deadline - clock()
+            if remaining <= 0:
+                return False
+            decoded = port.poll(0.0 if spin else remaining)
+            if decoded and self._handle(decoded):
+                return True
+
+    # ------------------------------------------------------------------ one period
+
+    def _control(self, k: int, fresh: bool) -> None:
+        t = k * self.T
+        cmd = self.app.update(t)
+        self.port.send("ValveCommand", {"ValveVoltage": cmd.u, "SensorCounter": cmd.sensor_counter})
+        y, diag = cmd.sensors, cmd.diagnostics
+        ns = int(round(t * 1e9))
+        if diag is not None:
+            self.rows.append((t, y.x, y.x_dot, y.x_ddot, cmd.reference[0], cmd.u, diag.u_hat, diag.d_hat, diag.e,
+                              float(cmd.sensor_counter), 1.0 if fresh else 0.0))
+            self._main.append(ns, (cmd.reference[0], cmd.u, diag.u_hat, diag.d_hat, diag.e, y.x - cmd.reference[0]))
+        else:
+            nan = float("nan")
+            self.rows.append((t, nan, nan, nan, cmd.reference[0], cmd.u, nan, nan, nan, float(cmd.sensor_counter), 0.0))
+        if self.app.state != self._reported_state:
+            self._reported_state = self.app.state
+            self.state_changes.append((t, self.app.state))
+            self.tel.state(CONTROLLER, ns, self.app.state)
+            if self.app.state == FAILSAFE:
+                LOG.warning("controller: no valid sensor sample for %d periods: fail-safe output %.2f V",
+                            self.cfg.stale_after_periods, self.cfg.failsafe_voltage_v)
+        if k % self.status_every == 0:
+            d = diag
+            self.port.send("ControllerStatus", {
+                "EquivalentControl": d.u_hat if d else 0.0, "DeadZoneEstimate": d.d_hat if d else 0.0,
+                "CombinedError": d.e if d else 0.0, "LoopOverruns": min(self.overruns, 4095)})
+            fps, _ = self.rate.sample(self.clock())
+            jitter = self.pacer.last_lateness if self.pacer is not None else 0.0
+            self._timing.append(ns, (jitter, float(self.overruns), fps, float(self.port.codec.stats.rejected)))
+        if k % self.heartbeat_every == 0:
+            self._heartbeat()
+        self.steps_done = k + 1
+
+    def _heartbeat(self) -> None:
+        self.port.send("ControllerHeartbeat", {
+            "NodeState": self.state_value[self.app.state],
+            "StaleSensorFault": 1 if self.app.stale_sensor_fault else 0,
+            "CommandTimeoutFault": 0,
+            "DeadlineMisses": min(self.overruns, 0xFFFF),
+            "RejectedFrames": min(self.port.codec.stats.rejected, 0xFFFF),
+        })
+
+    # ------------------------------------------------------------------ loops
+
+    def run(self) -> None:
+        self.tel.state(CONTROLLER, 0, BOOTING)
+        try:
+            if self.cfg.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        finally:
+            self.app.state = STOPPED
+            self.tel.state(CONTROLLER, int(round(self.steps_done * self.T * 1e9)), STOPPED)
+            self.state_changes.append((self.steps_done * self.T, STOPPED))
+            self._heartbeat()
+
+    def _run_realtime(self) -> None:
+        cfg, clock = self.cfg, self.clock
+        start = cfg.epoch if cfg.epoch is not None else clock() + 0.05
+        self.pacer = pacer = Pacer(self.T, start=start - self.T, clock=clock)
+        wall_offset = time.time() - clock()  # python-can stamps frames on the time.time() scale
+        k = 0
+        while k < self.n_steps:
+            skipped = pacer.wait()
+            if skipped:
+                self.overruns += skipped
+                k += skipped
+                if k >= self.n_steps:
+                    break
+            period_start = pacer.deadline(pacer.tick)
+            self._fresh = False
+            self._drain()
+            this_period = self._fresh and self._sample_stamp >= period_start + wall_offset - cfg.sample_max_age_s
+            if not this_period:
+                if self._wait_sample(clock() + cfg.sample_window_s):
+                    this_period = True
+                else:
+                    self.late_samples += 1
+            self._control(k, self._fresh)
+            if clock() > pacer.deadline(pacer.tick + 1):
+                self.overruns += 1
+            k += 1
+
+    def _run_lockstep(self) -> None:
+        cfg, clock = self.cfg, self.clock
+        k = 0
+        timeout = cfg.start_wait_s
+        while k < self.n_steps:
+            self._fresh = False
+            if not self._wait_sample(clock() + timeout):
+                raise NodeFailure(f"lockstep: no sensor frame for {timeout:g} s after control step {k}: "
+                                  "the plant is not publishing on this bus")
+            timeout = cfg.reply_timeout_s
+            self._control(k, True)
+            k += 1
+
+    # ------------------------------------------------------------------ results
+
+    def record(self) -> dict[str, np.ndarray]:
+        data = np.asarray(self.rows, dtype=float).reshape(-1, len(RECORD_COLUMNS))
+        return {name: data[:, i] for i, name in enumerate(RECORD_COLUMNS)}
+
+    def report(self) -> dict:
+        pacer = self.pacer
+        return {
+            "node": "controller",
+            "mode": "lockstep" if self.cfg.lockstep else "realtime",
+            "steps": self.steps_done,
+            "sim_time_s": self.steps_done * self.T,
+            "state": self.app.state,
+            "state_changes": self.state_changes,
+            "stale_sensor_events": self.app.stale_events,
+            "loop_overruns": self.overruns,
+            "late_samples": self.late_samples,
+            "jitter_s": pacer.stats.summary() if pacer is not None else None,
+            "skipped_periods": pacer.missed if pacer is not None else 0,
+            "plant_state": self.plant_state,
+            "bus": self.port.summary(),
+        }

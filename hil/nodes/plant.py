@@ -1,0 +1,322 @@
+"""The plant emulator node: the servo's physics behind a CAN interface.
+
+Every plant step (800 Hz by default) it publishes the sensor frame of the current state, takes the
+newest valid valve command and integrates one RK4 step with it held.
+
+Real time (the default): steps are paced on the wall clock on a grid shared with the controller
+(``epoch``). At each control boundary (every second step at 800/400 Hz) the plant waits, for at most
+``command_wait_s``, for the command computed from the sensor frame it has just sent (the command
+echoes that frame's alive counter); one that does not arrive in time is a **deadline miss** and the
+previous command is held. Sensor-to-command latency is measured from the send of the sensor frame
+to the arrival of the command that echoes it. When the host stalls the pacer skips the missed
+steps; the physics still integrates them, with the held voltage, so the plant stays on real time.
+
+Lockstep (``lockstep=True``): sensor frames only at control boundaries, and the plant waits, by
+counter, for the command of that step before it integrates. Deterministic; a missing reply is a
+NodeFailure after ``reply_timeout_s``.
+
+Watchdog: no valid command for ``watchdog_periods`` control periods drives the valve to 0 V and the
+node to FailSafe with CommandTimeoutFault set; a valid command brings it back to Running.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware_sim.app import BOOTING, FAILSAFE, RUNNING, STOPPED
+
+from ..errors import NodeFailure
+from ..plant.model import Plant, PlantState
+from ..scenario import Scenario
+from ..telemetry.blueprint import PLANT, PLANT_SIGNALS
+from ..timing import Pacer, TimingStats
+from .port import EMPTY, BusPort, RateMeter
+
+LOG = logging.getLogger(__name__)
+
+# Columns of the plant's per-step record.
+RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "u", "d", "p_s", "p_l", "fresh_command")
+
+
+@dataclass(frozen=True)
+class PlantNodeConfig:
+    scenario: Scenario
+    duration_s: float
+    lockstep: bool = False
+    epoch: float | None = None  # perf_counter time of step 0; None: start now
+    watchdog_periods: int = 4  # control periods without a valid command before the valve is closed
+    command_wait_s: float = 0.9e-3  # how long a control-boundary step waits for its command
+    reply_timeout_s: float = 2.0  # lockstep: a controller silent this long has failed
+    busy_poll: bool = False  # spin on the socket instead of sleeping in select (lockstep speed)
+    start_wait_s: float = 10.0  # lockstep: how long to wait for the controller's first reply
+
+
+class PlantNode:
+    def __init__(self, cfg: PlantNodeConfig, port: BusPort, telemetry, clock=time.perf_counter) -> None:
+        s = cfg.scenario
+        self.cfg = cfg
+        self.port = port
+        self.clock = clock
+        self.tel = telemetry
+        init = s.spec.initial
+        self.plant = Plant(s.plant_params, s.supply_profile(), s.plant_dt,
+                           PlantState(init.x_m, init.x_dot_m_s, init.load_pressure_pa))
+        self.h = s.plant_dt
+        self.ratio = s.steps_per_control
+        self.n_steps = int(round(cfg.duration_s / self.h))
+        codec = port.codec
+        self.status_every = max(1, round(codec.cycle_time_s("PlantStatus") / self.h))
+        self.heartbeat_every = max(1, round(codec.cycle_time_s("PlantHeartbeat") / self.h))
+        choices = codec.message("PlantHeartbeat").get_signal_by_name("NodeState").choices
+        self.state_value = {str(name): value for value, name in choices.items()}
+
+        self.state = BOOTING
+        self.u_command = 0.0  # newest valid command
+        self.u_applied = 0.0
+        self.last_command_step: int | None = None
+        self.last_command_wall: float | None = None
+        self.fresh = False
+        self.sent_at = [0.0] * 16  # send time of the sensor frame with each alive counter
+        self.sent_step = [-1] * 16
+        self.deadline_misses = 0
+        self.misses_in_stalls = 0
+        self.stale_sample_commands = 0  # commands computed from an older sensor frame than the latest
+        self.watchdog_trips: list[dict] = []
+        self.recoveries = 0
+        self.state_changes: list[tuple[float, str]] = [(0.0, BOOTING)]
+        self.latency = TimingStats()
+        self.pacer: Pacer | None = None
+        self.controller_state = None
+        self.rows: list[tuple] = []
+        self.steps_done = 0
+        self.rate = RateMeter(port, codec.bitrate)
+        self._phys = telemetry.group(PLANT, PLANT_SIGNALS[:7])
+        self._timing = telemetry.group(PLANT, PLANT_SIGNALS[7:])
+        self._latency_last = 0.0
+
+    # ------------------------------------------------------------------ bus
+
+    def _handle(self, decoded, step: int, now: float, expect: int | None) -> bool:
+        """Take in one accepted frame; True if it is the command echoing ``expect``."""
+        name, sig = decoded
+        if name == "ValveCommand":
+            echo = int(sig["SensorCounter"])
+            self.u_command = sig["ValveVoltage"]
+            self.last_command_step = step
+            self.last_command_wall = now
+            self.fresh = True
+            if self.sent_step[echo] >= 0:
+                self._latency_last = now - self.sent_at[echo]
+                self.latency.add(self._latency_last)
+            return expect is None or echo == expect
+        if name == "ControllerHeartbeat":
+            self.controller_state = int(sig["NodeState"])
+        return False
+
+    def _wait_command(self, step: int, expect: int, deadline: float) -> bool:
+        """Receive until the command echoing ``expect`` arrives or ``deadline``; True if it came."""
+        port, clock, spin = self.port, self.clock, self.cfg.busy_poll
+        while True:
+            remaining = deadline - clock()
+            if remaining <= 0:
+                return False
+            decoded = port.poll(0.0 if spin else remaining)
+            if decoded and self._handle(decoded, step, clock(), expect):
+                return True
+
+    def _drain(self, step: int) -> None:
+        """Take in everything already received, without waiting."""
+        port, clock = self.port, self.clock
+        while (decoded := port.poll(0.0)) is not EMPTY:
+            if decoded is not None:
+                self._handle(decoded, step, clock(), None)
+
+    def _publish_sensors(self, step: int, now: float) -> int | None:
+        x, v, a = self.plant.sensors()
+        msg = self.port.send("PlantSensors", {"Position": x, "Velocity": v, "Acceleration": a})
+        if msg is None:
+            return None
+        c = self.port.last_counter(msg)
+        self.sent_at[c] = now
+        self.sent_step[c] = step
+        return c
+
+    # ------------------------------------------------------------------ logic
+
+    def _set_state(self, state: str, t: float) -> None:
+        if state != self.state:
+            self.state = state
+            self.state_changes.append((t, state))
+            self.tel.state(PLANT, int(round(t * 1e9)), state)
+
+    def _watchdog(self, step: int, t: float, now: float) -> None:
+        """Choose the voltage to apply this step."""
+        if self.last_command_step is None:
+            self.u_applied = 0.0  # booting: valve closed until the first command
+            return
+        silent_steps = step - self.last_command_step
+        if silent_steps >= self.cfg.watchdog_periods * self.ratio:
+            if self.state != FAILSAFE:
+                self.watchdog_trips.append({
+                    "t": t,
+                    "since_last_command_sim_ms": 1e3 * silent_steps * self.h,
+                    "since_last_command_wall_ms": 1e3 * (now - self.last_command_wall),
+                })
+                LOG.warning("plant: no valid command for %.1f ms: valve driven to 0 V (fail-safe)",
+                            1e3 * silent_steps * self.h)
+                self._set_state(FAILSAFE, t)
+            self.u_applied = 0.0
+            return
+        if self.state != RUNNING:
+            if self.state == FAILSAFE:
+                self.recoveries += 1
+                LOG.warning("plant: commands are back: leaving fail-safe")
+            self._set_state(RUNNING, t)
+        self.u_applied = self.u_command
+
+    def _integrate(self, step: int, fresh: bool) -> None:
+        plant = self.plant
+        t = step * self.h
+        x, v, a = plant.sensors()
+        ps = plant.supply(t)
+        pl = plant.p_load
+        plant.advance(self.u_applied, 1)
+        d = plant.d_applied
+        self.rows.append((t, x, v, a, self.u_applied, d, ps, pl, 1.0 if fresh else 0.0))
+        self._phys.append(int(round(t * 1e9)), (x, v, a, self.u_applied, d, ps, pl))
+        self.steps_done = step + 1
+
+    def _periodic(self, step: int, now: float) -> None:
+        if step % self.status_every == 0:
+            plant = self.plant
+            self.port.send("PlantStatus", {
+                "AppliedVoltage": self.u_applied, "DeadZoneTrue": plant.d_applied,
+                "SupplyPressure": plant.supply(step * self.h), "LoadPressure": plant.p_load})
+            fps, load = self.rate.sample(now)
+            jitter = self.pacer.last_lateness if self.pacer is not None else 0.0
+            self._timing.append(int(round(step * self.h * 1e9)), (
+                self._latency_last, jitter, float(self.deadline_misses), fps, load,
+                float(self.port.codec.stats.rejected)))
+        if step % self.heartbeat_every == 0:
+            self._heartbeat()
+
+    def _heartbeat(self) -> None:
+        self.port.send("PlantHeartbeat", {
+            "NodeState": self.state_value[self.state],
+            "StaleSensorFault": 0,
+            "CommandTimeoutFault": 1 if self.state == FAILSAFE else 0,
+            "DeadlineMisses": min(self.deadline_misses, 0xFFFF),
+            "RejectedFrames": min(self.port.codec.stats.rejected, 0xFFFF),
+        })
+
+    # ------------------------------------------------------------------ loops
+
+    def run(self) -> None:
+        self.tel.state(PLANT, 0, BOOTING)
+        try:
+            if self.cfg.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        finally:
+            self._set_state(STOPPED, self.steps_done * self.h)
+            self._heartbeat()
+
+    def _run_realtime(self) -> None:
+        cfg = self.cfg
+        clock = self.clock
+        start = cfg.epoch if cfg.epoch is not None else clock() + 0.05
+        # The pacer's first wait returns at grid point 1; start one period early so step 0 is at `start`.
+        self.pacer = pacer = Pacer(self.h, start=start - self.h, clock=clock)
+        ratio = self.ratio
+        step = 0
+        while step < self.n_steps:
+            skipped = pacer.wait()
+            if skipped:
+                # The host stalled: physics keeps real time with the held voltage; no frames for
+                # the skipped steps (no burst), and their control boundaries count as misses.
+                for _ in range(min(skipped, self.n_steps - step)):
+                    if step % ratio == 0:
+                        self.deadline_misses += 1
+                        self.misses_in_stalls += 1
+                    self._watchdog(step, step * self.h, clock())
+                    self._integrate(step, False)
+                    step += 1
+                if step >= self.n_steps:
+                    break
+            tick_start = clock()
+            t = step * self.h
+            counter = self._publish_sensors(step, tick_start)
+            self.fresh = False
+            if step % ratio == 0 and counter is not None:
+                if not self._wait_command(step, counter, tick_start + cfg.command_wait_s):
+                    self.deadline_misses += 1
+                    self._drain(step)
+                    if self.fresh:
+                        self.stale_sample_commands += 1
+            else:
+                self._drain(step)
+            now = clock()
+            self._watchdog(step, t, now)
+            self._integrate(step, self.fresh)
+            self._periodic(step, now)
+            step += 1
+
+    def _run_lockstep(self) -> None:
+        cfg = self.cfg
+        clock = self.clock
+        ratio = self.ratio
+        step = 0
+        first = True
+        while step < self.n_steps:
+            now = clock()
+            counter = self._publish_sensors(step, now)
+            if counter is None:
+                raise NodeFailure(f"plant: cannot send the sensor frame of step {step}")
+            timeout = cfg.start_wait_s if first else cfg.reply_timeout_s
+            if not self._wait_command(step, counter, now + timeout):
+                k = step // ratio
+                raise NodeFailure(
+                    f"lockstep: no command for control step {k} (t = {k * self.h * ratio:.4f} s) within "
+                    f"{timeout:g} s: the controller is not answering on this bus")
+            first = False
+            for _ in range(ratio):
+                if step >= self.n_steps:
+                    break
+                self._watchdog(step, step * self.h, clock())
+                self._integrate(step, self.fresh)
+                self.fresh = False
+                self._periodic(step, clock())
+                step += 1
+
+    # ------------------------------------------------------------------ results
+
+    def record(self) -> dict[str, np.ndarray]:
+        data = np.asarray(self.rows, dtype=float).reshape(-1, len(RECORD_COLUMNS))
+        return {name: data[:, i] for i, name in enumerate(RECORD_COLUMNS)}
+
+    def report(self) -> dict:
+        pacer = self.pacer
+        return {
+            "node": "plant",
+            "mode": "lockstep" if self.cfg.lockstep else "realtime",
+            "steps": self.steps_done,
+            "sim_time_s": self.steps_done * self.h,
+            "state": self.state,
+            "state_changes": self.state_changes,
+            "deadline_misses": self.deadline_misses,
+            "deadline_misses_in_stalls": self.misses_in_stalls,
+            "control_periods": (self.steps_done + self.ratio - 1) // self.ratio,
+            "stale_sample_commands": self.stale_sample_commands,
+            "latency_s": self.latency.summary(),
+            "jitter_s": pacer.stats.summary() if pacer is not None else None,
+            "skipped_steps": pacer.missed if pacer is not None else 0,
+            "watchdog_trips": self.watchdog_trips,
+            "watchdog_recoveries": self.recoveries,
+            "controller_state": self.controller_state,
+            "bus": self.port.summary(),
+        }

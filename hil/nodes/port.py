@@ -1,0 +1,138 @@
+"""A node's port on the bus: send and receive DBC messages, count everything, never raise.
+
+The port is the only place where a node touches python-can. It encodes and decodes through the
+node's :class:`~hil.bus.codec.Codec`, filters the node's own frames (udp_multicast hands a sender
+its frames back), counts send failures instead of raising them into the control loop, and keeps
+frame and bit counts for the frames-per-second and bus-load figures.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import time
+from collections.abc import Callable
+
+import can
+
+from ..bus.codec import Codec
+
+LOG = logging.getLogger(__name__)
+
+EMPTY = False  # poll() found no frame at all (None: a frame came but was not accepted)
+
+
+class BusPort:
+    def __init__(self, bus: can.BusABC, codec: Codec, clock: Callable[[], float] = time.perf_counter) -> None:
+        self.bus = bus
+        self.codec = codec
+        self.clock = clock
+        self.sent: dict[str, int] = {name: 0 for name in codec.tx_names}
+        self.received: dict[str, int] = {}
+        self.tx_errors = 0
+        self.rx_errors = 0
+        self.last_timestamp = 0.0  # receive timestamp of the last frame polled (python-can's, time.time() scale)
+        self.bits = 0  # bits on the wire of every frame seen (sent, or received from others)
+        self.frames = 0
+        self._tx_error_logged = False
+
+    def send(self, name: str, signals: dict) -> can.Message | None:
+        msg = self.codec.encode(name, signals)
+        if msg is None:
+            return None
+        try:
+            self.bus.send(msg)
+        except (can.CanError, OSError) as exc:
+            self.tx_errors += 1
+            if not self._tx_error_logged:
+                self._tx_error_logged = True
+                LOG.warning("%s: sending %s failed (%s); further failures only counted", self.codec.node, name, exc)
+            return None
+        self.sent[name] += 1
+        self.frames += 1
+        self.bits += Codec.frame_bits(msg)
+        return msg
+
+    def last_counter(self, msg: can.Message) -> int:
+        """The alive counter of a frame this port sent (E2E profile 2: low nibble of byte 1)."""
+        return msg.data[1] & 0x0F
+
+    def poll(self, timeout: float) -> tuple[str, dict] | None | bool:
+        """Receive one frame, waiting at most ``timeout`` s.
+
+        Returns the accepted ``(name, signals)``, None for a frame that was not accepted (own,
+        unknown or rejected: counted by the codec), or EMPTY when no frame came.
+        """
+        try:
+            msg = self.bus.recv(timeout)
+        except (can.CanError, OSError) as exc:
+            self.rx_errors += 1
+            LOG.warning("%s: receive failed: %s", self.codec.node, exc)
+            return EMPTY
+        if msg is None:
+            return EMPTY
+        self.last_timestamp = msg.timestamp
+        own_before = self.codec.stats.own_frame
+        decoded = self.codec.decode(msg)
+        if self.codec.stats.own_frame == own_before:
+            self.frames += 1
+            self.bits += Codec.frame_bits(msg)
+        if decoded is not None:
+            name = decoded[0]
+            self.received[name] = self.received.get(name, 0) + 1
+        return decoded
+
+    def summary(self) -> dict:
+        stats = self.codec.stats.as_dict()
+        return {
+            "sent": dict(self.sent),
+            "sent_total": sum(self.sent.values()),
+            "received": dict(self.received),
+            "received_total": sum(self.received.values()),
+            "rejected_total": self.codec.stats.rejected,
+            "tx_errors": self.tx_errors,
+            "rx_errors": self.rx_errors,
+            "codec": stats,
+        }
+
+    def close(self) -> None:
+        try:
+            self.bus.shutdown()
+        except Exception as exc:  # noqa: BLE001 - shutting down must not hide the run's result
+            LOG.debug("bus shutdown: %s", exc)
+
+
+class RateMeter:
+    """Frames per second and bus load over a sliding window, from a port's running counts."""
+
+    def __init__(self, port: BusPort, bitrate: int) -> None:
+        self.port = port
+        self.bitrate = bitrate
+        self._t = None
+        self._frames = 0
+        self._bits = 0
+
+    def sample(self, now: float) -> tuple[float, float]:
+        """(frames per second, bus load in percent) since the previous sample."""
+        if self._t is None or now <= self._t:
+            self._t, self._frames, self._bits = now, self.port.frames, self.port.bits
+            return 0.0, 0.0
+        dt = now - self._t
+        fps = (self.port.frames - self._frames) / dt
+        load = 100.0 * (self.port.bits - self._bits) / (self.bitrate * dt)
+        self._t, self._frames, self._bits = now, self.port.frames, self.port.bits
+        return fps, load
+
+
+class StopRequested(Exception):
+    """SIGTERM or SIGINT: leave the loop, report, exit."""
+
+
+def install_stop_handlers() -> None:
+    """Turn SIGTERM and SIGINT into StopRequested so a node always writes its report."""
+
+    def handler(signum, frame):
+        raise StopRequested(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)

@@ -1,0 +1,121 @@
+"""The process shell shared by ``hil plant`` and ``hil controller``.
+
+Open the bus and the codec, build the node, optionally wait for ``hil demo``'s start signal, run,
+and always leave the report (JSON) and the per-step record (.npz) behind, also after SIGTERM or
+Ctrl-C, so that nothing already measured is lost.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..bus.codec import Codec
+from ..bus.config import open_bus
+from ..errors import HilError, NodeFailure
+from ..timing import try_realtime_priority
+from .port import BusPort, StopRequested, install_stop_handlers
+
+LOG = logging.getLogger(__name__)
+
+READY = "ready"  # the line a child prints when its bus is open; the parent answers with the epoch
+
+
+def _watch_parent(parent_pid: int) -> None:
+    """Stop this node when the parent that started it is gone (no orphans after a crash)."""
+
+    def loop():
+        while True:
+            time.sleep(0.25)
+            if os.getppid() != parent_pid:
+                os.kill(os.getpid(), 15)
+                return
+
+    threading.Thread(target=loop, name="parent-watch", daemon=True).start()
+
+
+def _read_epoch(timeout_s: float = 60.0) -> float:
+    print(READY, flush=True)
+    line = sys.stdin.readline()
+    if not line:
+        raise NodeFailure("the parent closed the start channel before the run began")
+    try:
+        return float(line)
+    except ValueError:
+        raise NodeFailure(f"bad start signal from the parent: {line.strip()!r}") from None
+
+
+def _write(path: Path | None, write) -> None:
+    if path is None:
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write(path)
+    except OSError as exc:
+        raise HilError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
+def run_node(kind: str, args, make_node, telemetry) -> int:
+    """Run one node process; ``make_node(port)`` builds it. Returns the exit status."""
+    install_stop_handlers()
+    if args.parent_pid:
+        _watch_parent(args.parent_pid)
+    bus = open_bus(args.bus_config, allow_network=args.allow_network)
+    codec = Codec(kind.capitalize())
+    port = BusPort(bus, codec)
+    status, error = 0, None
+    node = None
+    try:
+        node = make_node(port)
+        if args.realtime_priority:
+            try_realtime_priority()
+        if args.sync_stdin:
+            epoch = _read_epoch()
+            node.cfg = type(node.cfg)(**{**node.cfg.__dict__, "epoch": epoch})
+        node.run()
+    except StopRequested as exc:
+        status, error = 130, f"stopped by {exc}"
+    except NodeFailure as exc:
+        status, error = 1, str(exc)
+    finally:
+        port.close()
+        telemetry.close()
+        if node is not None:
+            report = node.report()
+            report["exit_status"] = status
+            report["error"] = error
+            _write(args.report, lambda p: p.write_text(json.dumps(report, indent=1)))
+            record = node.record()
+            _write(args.record, lambda p: np.savez(p, **record))
+    if error and status == 1:
+        raise NodeFailure(f"{kind}: {error}")
+    if error:
+        print(f"{kind}: {error}", file=sys.stderr)
+    return status
+
+
+def add_node_arguments(p) -> None:
+    p.add_argument("--lockstep", action="store_true",
+                   help="wait, by counter, for each command before integrating (deterministic, as fast as the bus allows)")
+    p.add_argument("--realtime-priority", action="store_true",
+                   help="try SCHED_FIFO for the loop (when permitted; never required)")
+    p.add_argument("--busy-poll", action="store_true",
+                   help="spin on the bus instead of sleeping while waiting (lower latency, one busy core)")
+    p.add_argument("--report", type=Path, metavar="PATH.json", help="write the node's summary here at exit")
+    p.add_argument("--record", type=Path, metavar="PATH.npz", help="write the node's per-step record here at exit")
+    # Internal: used by `hil demo` to start both nodes on one time grid and to avoid orphans.
+    p.add_argument("--sync-stdin", action="store_true", help=argparse_suppress())
+    p.add_argument("--parent-pid", type=int, default=0, help=argparse_suppress())
+
+
+def argparse_suppress():
+    import argparse
+
+    return argparse.SUPPRESS

@@ -12,9 +12,9 @@ import sys
 
 from .. import __version__
 from ..errors import HilError
-from . import controller, plant, simulate
+from . import controller, demo, plant, simulate
 
-SUBCOMMANDS = [simulate, plant, controller]
+SUBCOMMANDS = [simulate, demo, plant, controller]
 
 
 def build_parser() -> argparse.ArgumentParser:

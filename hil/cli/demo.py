@@ -1,0 +1,126 @@
+"""``hil demo``: plant and controller firmware as two processes on a CAN bus, with a summary."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from ..bus.config import add_bus_arguments, bus_config_from_args
+from ..demo import DemoOptions, DemoResult, run_demo
+from ..errors import NodeFailure
+from ..metrics import compute_metrics, format_table
+from ..scenario import load_scenario
+from ..telemetry import TelemetrySession, add_telemetry_arguments
+from .common import add_scenario_argument
+
+
+def add_subparser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "demo", help="run plant and controller as two processes talking over CAN",
+        description="Start the plant emulator and the controller firmware as separate processes on a fresh "
+                    "channel of the bus, run the scenario, stop both cleanly and print a summary.")
+    add_scenario_argument(p)
+    add_bus_arguments(p)
+    p.add_argument("--lockstep", action="store_true",
+                   help="the plant waits for each command before integrating: deterministic, as fast as the bus allows")
+    p.add_argument("--no-compensation", action="store_true", help="run the firmware without the fuzzy compensation")
+    p.add_argument("--export", type=Path, metavar="RUN.csv", help="write the same CSV columns as hil simulate")
+    p.add_argument("--can-log", type=Path, metavar="PATH",
+                   help="record every frame on the bus; format from the extension (.blf, .asc, .log, .csv)")
+    p.add_argument("--realtime-priority", action="store_true", help="try SCHED_FIFO in both nodes (when permitted)")
+    p.add_argument("--plots", type=Path, metavar="DIR", help="write the paper's four panels as PNG")
+    add_telemetry_arguments(p)
+    p.set_defaults(func=run)
+
+
+def _us(stats: dict | None, key: str) -> str:
+    v = (stats or {}).get(key)
+    if v is None:
+        return "n/a"
+    return f"{v * 1e6:.0f} us" if v < 1e-3 else f"{v * 1e3:.2f} ms"
+
+
+def format_summary(res: DemoResult, opts: DemoOptions) -> str:
+    out = []
+    mode = "lockstep" if opts.lockstep else "real time"
+    out.append(f"hil demo: {opts.scenario.name}, {opts.duration_s:g} s, {mode}, bus {res.bus.describe()}")
+    if res.record is not None and len(res.record):
+        r = res.record
+        err = r["x"] - r["x_d"]
+        err = err[~(err != err)]
+        if err.size:
+            rms = math.sqrt(float((err * err).mean()))
+            out.append(f"tracking error: RMS {rms * 1e3:.3f} mm, max {abs(err).max() * 1e3:.3f} mm over "
+                       f"{len(r)} control steps")
+    rows = [("node", "state", "sent", "received", "rejected", "unknown id", "own echoes", "exit")]
+    for kind in ("plant", "controller"):
+        rep = res.reports.get(kind)
+        if rep is None:
+            rows.append((kind, "no report", "", "", "", "", "", str(res.exit_status.get(kind))))
+            continue
+        b = rep["bus"]
+        rows.append((kind, rep["state"], str(b["sent_total"]), str(b["received_total"]),
+                     str(b["rejected_total"] - b["codec"]["unknown_id"]), str(b["codec"]["unknown_id"]),
+                     str(b["codec"]["own_frame"]), str(res.exit_status.get(kind))))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    out += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    for kind in ("plant", "controller"):
+        rep = res.reports.get(kind)
+        if rep is None:
+            continue
+        reasons = {k: v for k, v in rep["bus"]["codec"].items()
+                   if v and k not in ("rx_accepted", "own_frame", "tx_sent", "rejected")}
+        if reasons:
+            out.append(f"  {kind} codec counters: " + ", ".join(f"{k} {v}" for k, v in reasons.items()))
+    p = res.reports.get("plant")
+    if p is not None:
+        periods = max(1, p["control_periods"])
+        out.append(f"deadline misses: {p['deadline_misses']} of {periods} control periods "
+                   f"({100 * p['deadline_misses'] / periods:.3f} %), {p['deadline_misses_in_stalls']} during host stalls; "
+                   f"stale-sample commands {p['stale_sample_commands']}")
+        lat = p["latency_s"]
+        out.append(f"sensor-to-command latency: p50 {_us(lat, 'p50')}, p99 {_us(lat, 'p99')}, max {_us(lat, 'max')}")
+        if p.get("jitter_s"):
+            out.append(f"plant period jitter: p50 {_us(p['jitter_s'], 'p50')}, p99 {_us(p['jitter_s'], 'p99')}, "
+                       f"max {_us(p['jitter_s'], 'max')}")
+        for trip in p["watchdog_trips"]:
+            out.append(f"plant watchdog: valve driven to 0 V at t = {trip['t']:.3f} s, "
+                       f"{trip['since_last_command_wall_ms']:.1f} ms after the last command")
+    c = res.reports.get("controller")
+    if c is not None:
+        extra = f", period jitter p99 {_us(c['jitter_s'], 'p99')}" if c.get("jitter_s") else ""
+        out.append(f"controller: loop overruns {c['loop_overruns']}, late samples {c['late_samples']}, "
+                   f"stale-sensor fail-safe events {c['stale_sensor_events']}{extra}")
+    if res.can_log is not None:
+        out.append(f"CAN log: {res.can_log_frames} frames written to {res.can_log}")
+    out.append(f"wall time {res.wall_time_s:.1f} s")
+    return "\n".join(out)
+
+
+def run(args) -> int:
+    scenario = load_scenario(args.scenario)
+    bus = bus_config_from_args(args)
+    duration = args.duration or scenario.spec.run.duration_s
+    with TelemetrySession.for_parent(args.rerun) as session:
+        opts = DemoOptions(scenario=scenario, scenario_ref=args.scenario, duration_s=duration, bus=bus,
+                           allow_network=args.allow_network, lockstep=args.lockstep,
+                           compensation=not args.no_compensation, realtime_priority=args.realtime_priority,
+                           can_log=args.can_log, telemetry_args=session.child_args())
+        res = run_demo(opts)
+    print(format_summary(res, opts))
+    if res.record is not None and len(res.record):
+        period = scenario.trajectory().period_s
+        if period is not None and duration > period:
+            print(format_table([compute_metrics(res.record, period)]))
+        if args.export:
+            print(f"wrote {res.record.write_csv(args.export)}")
+        if args.plots:
+            from ..plots import write_plots
+
+            for path in write_plots([res.record], args.plots, name=f"{scenario.name}-demo"):
+                print(f"wrote {path}")
+    if res.interrupted:
+        raise KeyboardInterrupt
+    if res.failures:
+        raise NodeFailure("; ".join(res.failures))
+    return 0

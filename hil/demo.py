@@ -1,0 +1,272 @@
+"""``hil demo``: plant and controller as two OS processes on a fresh channel of one bus.
+
+The parent starts both nodes (``python -m hil plant|controller``), waits until each has opened the
+bus, then gives both the same start time (``epoch``) on stdin, so their loops run on one time grid.
+It waits for them, stops them cleanly (SIGTERM, then SIGKILL) on failure, timeout or Ctrl-C, and
+merges their reports and records into one summary and one run record. Optionally it records every
+frame on the bus with python-can's writers (``--can-log``).
+
+Children also watch their parent: if the parent dies they stop themselves, so no orphan survives.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import selectors
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from .bus.config import BusConfig, open_bus, with_fresh_port
+from .errors import BusConfigError, HilError
+from .record import COLUMN_NAMES, RunRecord
+from .scenario import Scenario
+
+LOG = logging.getLogger(__name__)
+
+NODES = ("controller", "plant")  # start order: the listener first
+READY_TIMEOUT_S = 60.0
+START_DELAY_S = 0.2  # between the start signal and step 0: time for both to read it
+STOP_GRACE_S = 5.0
+
+
+@dataclass
+class DemoOptions:
+    scenario: Scenario
+    scenario_ref: str
+    duration_s: float
+    bus: BusConfig
+    allow_network: bool = False
+    lockstep: bool = False
+    compensation: bool = True
+    busy_poll: bool | None = None  # None: on in lockstep, off in real time
+    realtime_priority: bool = False
+    can_log: Path | None = None
+    telemetry_args: list[str] = field(default_factory=list)
+    extra_plant_args: list[str] = field(default_factory=list)
+    extra_controller_args: list[str] = field(default_factory=list)
+    run_dir: Path | None = None
+
+
+@dataclass
+class DemoResult:
+    reports: dict[str, dict]
+    exit_status: dict[str, int | None]
+    record: RunRecord | None
+    bus: BusConfig
+    wall_time_s: float
+    can_log: Path | None = None
+    can_log_frames: int = 0
+    failures: list[str] = field(default_factory=list)
+    interrupted: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures and not self.interrupted
+
+
+class _CanLogger:
+    """Every frame on the bus into a python-can writer chosen by the file extension."""
+
+    def __init__(self, bus_cfg: BusConfig, path: Path, allow_network: bool) -> None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.writer = can.Logger(str(path))
+        except (ValueError, OSError) as exc:
+            raise HilError(f"cannot record the bus to {path}: {exc}") from None
+        self.path = path
+        self.bus = open_bus(bus_cfg, allow_network=allow_network)
+        self.frames = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="can-log", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(0.1)
+            except (can.CanError, OSError) as exc:
+                LOG.warning("CAN log: receive failed: %s", exc)
+                continue
+            if msg is not None:
+                self.writer.on_message_received(msg)
+                self.frames += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.writer.stop()
+        self.bus.shutdown()
+
+
+def _node_command(kind: str, opts: DemoOptions, run_dir: Path) -> list[str]:
+    cmd = [sys.executable, "-m", "hil", kind, "--scenario", opts.scenario_ref, "--duration", repr(opts.duration_s),
+           *opts.bus.to_args(allow_network=opts.allow_network),
+           "--report", str(run_dir / f"{kind}.json"), "--record", str(run_dir / f"{kind}.npz"),
+           "--sync-stdin", "--parent-pid", str(os.getpid()), *opts.telemetry_args]
+    if opts.lockstep:
+        cmd.append("--lockstep")
+    busy = opts.lockstep if opts.busy_poll is None else opts.busy_poll
+    if busy:
+        cmd.append("--busy-poll")
+    if opts.realtime_priority:
+        cmd.append("--realtime-priority")
+    if kind == "controller" and not opts.compensation:
+        cmd.append("--no-compensation")
+    cmd += opts.extra_plant_args if kind == "plant" else opts.extra_controller_args
+    return cmd
+
+
+def _stop(procs: dict[str, subprocess.Popen], sig=signal.SIGTERM) -> None:
+    for p in procs.values():
+        if p.poll() is None:
+            try:
+                p.send_signal(sig)
+            except ProcessLookupError:
+                pass
+    deadline = time.monotonic() + STOP_GRACE_S
+    for p in procs.values():
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def _wait_ready(procs: dict[str, subprocess.Popen], timeout: float) -> str | None:
+    """Wait for each child's READY line; the name of one that failed, else None."""
+    sel = selectors.DefaultSelector()
+    for name, p in procs.items():
+        sel.register(p.stdout, selectors.EVENT_READ, name)
+    waiting = set(procs)
+    deadline = time.monotonic() + timeout
+    try:
+        while waiting:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return sorted(waiting)[0]
+            for key, _ in sel.select(remaining):
+                name = key.data
+                line = key.fileobj.readline()
+                if not line:
+                    return name  # exited before it was ready
+                if line.strip() == "ready":
+                    waiting.discard(name)
+                    sel.unregister(key.fileobj)
+    finally:
+        sel.close()
+    return None
+
+
+def _forward(kind: str, stream) -> None:
+    """Pass on whatever a child prints after it is ready, so its pipe never fills up."""
+    for line in stream:
+        print(f"{kind}: {line.rstrip()}", file=sys.stderr)
+
+
+def merge_records(run_dir: Path, label: str) -> RunRecord | None:
+    """The run record (the columns of ``hil simulate``) from both nodes' records.
+
+    Control step k of the controller pairs with plant step k * ratio, the step its sensor sample
+    was taken at: x, x', x'', P_s, P_L and the true d(u) are the plant's, x_d, u, u_hat, d_hat and
+    e the controller's.
+    """
+    try:
+        c = dict(np.load(run_dir / "controller.npz"))
+        p = dict(np.load(run_dir / "plant.npz"))
+    except (OSError, ValueError):
+        return None
+    if len(c["t"]) == 0 or len(p["t"]) == 0:
+        return None
+    h = p["t"][1] - p["t"][0] if len(p["t"]) > 1 else 1.0
+    T = c["t"][1] - c["t"][0] if len(c["t"]) > 1 else h
+    ratio = max(1, int(round(T / h)))
+    k = np.arange(len(c["t"]))
+    j = k * ratio
+    n = int(np.searchsorted(j, len(p["t"])))
+    k, j = k[:n], j[:n]
+    cols = {
+        "t": c["t"][k], "x": p["x"][j], "x_d": c["x_d"][k], "u": c["u"][k], "d_hat": c["d_hat"][k],
+        "d": p["d"][j], "u_hat": c["u_hat"][k], "e": c["e"][k], "x_dot": p["x_dot"][j],
+        "x_ddot": p["x_ddot"][j], "p_s": p["p_s"][j], "p_l": p["p_l"][j],
+    }
+    assert tuple(cols) == COLUMN_NAMES
+    return RunRecord(cols, label=label)
+
+
+def run_demo(opts: DemoOptions) -> DemoResult:
+    if opts.bus.interface == "virtual":
+        raise BusConfigError("the virtual bus does not cross processes, and hil demo runs two: use the default "
+                             "udp_multicast bus, or socketcan:vcan0")
+    bus = with_fresh_port(opts.bus)  # a channel of its own: two runs on one host never hear each other
+    opts.bus = bus
+    own_dir = opts.run_dir is None
+    run_dir = Path(tempfile.mkdtemp(prefix="hil-demo-")) if own_dir else opts.run_dir
+    run_dir.mkdir(parents=True, exist_ok=True)
+    procs: dict[str, subprocess.Popen] = {}
+    logger = None
+    failures: list[str] = []
+    interrupted = False
+    t0 = time.monotonic()
+    try:
+        if opts.can_log is not None:
+            logger = _CanLogger(bus, opts.can_log, opts.allow_network)
+        for kind in NODES:
+            procs[kind] = subprocess.Popen(_node_command(kind, opts, run_dir), stdin=subprocess.PIPE,
+                                           stdout=subprocess.PIPE, text=True, bufsize=1)
+        failed = _wait_ready(procs, READY_TIMEOUT_S)
+        for kind, p in procs.items():
+            threading.Thread(target=_forward, args=(kind, p.stdout), daemon=True).start()
+        if failed is not None:
+            failures.append(f"{failed}: did not start (see its messages above)")
+        else:
+            epoch = time.perf_counter() + START_DELAY_S
+            for p in procs.values():
+                p.stdin.write(f"{epoch!r}\n")
+                p.stdin.flush()
+            budget = opts.duration_s * (4.0 if opts.lockstep else 1.0) + 30.0
+            deadline = time.monotonic() + budget
+            while any(p.poll() is None for p in procs.values()):
+                if any(p.poll() not in (None, 0) for p in procs.values()):
+                    break  # one failed: stop the other
+                if time.monotonic() > deadline:
+                    failures.append(f"the run did not finish within {budget:.0f} s")
+                    break
+                time.sleep(0.05)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if procs:
+            _stop(procs)
+        if logger is not None:
+            logger.close()
+    wall = time.monotonic() - t0
+    reports: dict[str, dict] = {}
+    status = {k: p.returncode for k, p in procs.items()}
+    for kind in procs:
+        try:
+            reports[kind] = json.loads((run_dir / f"{kind}.json").read_text())
+        except (OSError, ValueError):
+            failures.append(f"{kind}: exited with status {status[kind]} and left no report")
+            continue
+        if status[kind] not in (0, None) and not interrupted:
+            err = reports[kind].get("error") or f"exit status {status[kind]}"
+            failures.append(f"{kind}: {err}")
+    label = opts.scenario.name + (" (lockstep)" if opts.lockstep else " (real time)")
+    record = merge_records(run_dir, label)
+    if own_dir:
+        for f in run_dir.iterdir():
+            f.unlink()
+        run_dir.rmdir()
+    return DemoResult(reports, status, record, bus, wall, opts.can_log, logger.frames if logger else 0,
+                      list(dict.fromkeys(failures)), interrupted)

@@ -34,6 +34,7 @@ class Recording(dict):
     blueprint_ids: list[str]
     blueprint_entities: list[str]
     view_names: list[str]
+    view_queries: list[str]
     texts: dict[str, list[tuple[int, str]]]
     wall_ns: dict[str, np.ndarray]
 
@@ -85,6 +86,7 @@ def read_recording(path: str | Path, *, recording_id: str | None = None) -> Reco
         chunks = list(reader.stream(store=store))
         bp_entities: list[str] = []
         view_names: list[str] = []
+        view_queries: list[str] = []
         for bp in blueprints:
             for c in reader.stream(store=bp):
                 bp_entities.append(c.entity_path)
@@ -93,6 +95,9 @@ def read_recording(path: str | Path, *, recording_id: str | None = None) -> Reco
                     for item in rb.column("ViewBlueprint:display_name").to_pylist():
                         if item:
                             view_names.extend(item if isinstance(item, list) else [item])
+                if "ViewContents:query" in rb.schema.names:
+                    for item in rb.column("ViewContents:query").to_pylist():
+                        view_queries.extend(item or [])
 
     scalars: dict[str, _Acc] = {}
     texts: dict[str, list[tuple[int, int, str]]] = {}
@@ -130,6 +135,7 @@ def read_recording(path: str | Path, *, recording_id: str | None = None) -> Reco
     out.blueprint_ids = [b.recording_id for b in blueprints]
     out.blueprint_entities = bp_entities
     out.view_names = view_names
+    out.view_queries = view_queries
     out.wall_ns = {}
     for ent, acc in sorted(scalars.items()):
         t = np.concatenate(acc.t)

@@ -67,6 +67,7 @@ import warnings
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from operator import itemgetter
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -77,6 +78,7 @@ import rerun as rr
 from ..errors import HilError
 from .blueprint import APP_ID, SIM_TIMELINE, STATE, WALL_TIMELINE, default_blueprint, entity, series_style
 from .sinks import (
+    DEFAULT_GRPC_PORT,
     HelperProcess,
     SinkSpec,
     find_rerun_binary,
@@ -98,6 +100,8 @@ DEFAULT_FLUSH_TIMEOUT_S = 1.0
 DEFAULT_CLOSE_TIMEOUT_S = 5.0
 _RETRY_FLUSH_TIMEOUT_S = 0.05
 _MAX_BUFFERED_STATES = 10_000
+_SLICE_ROWS = 2048  # rows converted and sent at a time, so that no GIL-holding step runs long
+_SIM_NS, _VALUES, _WALL_NS = itemgetter(0), itemgetter(1), itemgetter(2)
 
 
 def _stderr(msg: str) -> None:
@@ -130,14 +134,15 @@ class NullTelemetry:
     recording_id: str | None = None
     app_id = APP_ID
 
-    def group(self, node: str, signals: Sequence[str]) -> NullGroup:
+    def group(self, node: str, signals: Sequence[str], *, wall_clock: bool = False) -> NullGroup:
         return NullGroup(node, signals)
 
     def state(self, node: str, sim_time_ns: int, text: str, level: str = "INFO") -> None:
         pass
 
     def stats(self) -> dict[str, Any]:
-        return {"rows_appended": 0, "rows_dropped": 0, "rows_buffered": 0, "sinks": {}}
+        return {"rows_appended": 0, "rows_dropped": 0, "rows_bad": 0, "rows_buffered": 0,
+                "buffer_overflows": 0, "sinks": {}}
 
     def close(self, timeout: float | None = None) -> None:
         pass
@@ -155,26 +160,41 @@ class NullTelemetry:
 
 
 class Group:
-    """A fixed set of scalar signals of one node, appended together at one sim time."""
+    """A fixed set of scalar signals of one node, appended together at one sim time.
 
-    __slots__ = ("node", "signals", "entities", "_dq", "_push", "_next", "_expected", "_styled",
-                 "dropped_rows", "bad_rows")
+    ``append`` is the whole hot path: one ``deque.append`` of ``(sim_time_ns, values)``. The
+    flusher thread takes the rows out with ``popleft`` (no lock: both ends of a deque are
+    thread-safe) and keeps at most ``max_rows`` of them per drain, dropping and counting the
+    oldest. A hard bound of ``4 * max_rows`` on the deque itself keeps memory finite even if the
+    flusher were stalled; rows lost to it are not counted individually (``buffer_overflows``
+    says it happened).
 
-    def __init__(self, node: str, signals: Sequence[str], max_rows: int) -> None:
+    ``wall_time`` of each row is estimated by the flusher (drain time minus the row's sim-time
+    distance to the newest row, kept monotonic), which is right for loops paced to real time.
+    With ``wall_clock=True`` each append also reads ``time.time_ns()`` (about 0.1 to 1 µs more).
+    """
+
+    __slots__ = ("node", "signals", "entities", "wall_clock", "_dq", "_push", "_max_rows", "_styled",
+                 "_taken", "_last_wall", "dropped_rows", "bad_rows", "buffer_overflows")
+
+    def __init__(self, node: str, signals: Sequence[str], max_rows: int, wall_clock: bool = False) -> None:
         self.node = node
         self.signals = tuple(signals)
         self.entities = tuple(entity(node, s) for s in self.signals)
-        self._dq: deque = deque(maxlen=max_rows)
+        self.wall_clock = wall_clock
+        self._max_rows = max_rows
+        self._dq: deque = deque(maxlen=4 * max_rows)
         self._push = self._dq.append
-        self._next = itertools.count().__next__
-        self._expected = 0  # sequence number of the next row the flusher expects
         self._styled = False
-        self.dropped_rows = 0  # dropped here because the buffer was full
+        self._taken = 0  # rows the flusher took out of the deque
+        self._last_wall = 0
+        self.dropped_rows = 0  # dropped because more than max_rows waited
         self.bad_rows = 0  # rows whose values did not have one float per signal
+        self.buffer_overflows = 0  # drains that found the hard bound reached
 
     def append(self, sim_time_ns: int, values: Sequence[float]) -> None:
         """Buffer one row: ``values[i]`` is the value of ``signals[i]`` at ``sim_time_ns`` (an int)."""
-        self._push((self._next(), sim_time_ns, _time_ns(), values))
+        self._push((sim_time_ns, values))
 
     # -- flusher side ---------------------------------------------------------------------
     def _drain(self) -> list[tuple]:
@@ -182,15 +202,32 @@ class Group:
         n = len(dq)
         if not n:
             return []
+        if n >= dq.maxlen:  # type: ignore[operator]
+            self.buffer_overflows += 1
         pop = dq.popleft
         rows = [pop() for _ in range(n)]
-        last = rows[-1][0]
-        self.dropped_rows += (last - self._expected + 1) - n
-        self._expected = last + 1
+        self._taken += n
+        if n > self._max_rows:
+            self.dropped_rows += n - self._max_rows
+            del rows[: n - self._max_rows]
         return rows
 
     def _appended(self) -> int:
-        return self._expected + len(self._dq)
+        return self._taken + len(self._dq)
+
+    def _close(self) -> None:
+        self._push = _discard
+
+
+class _WallClockGroup(Group):
+    __slots__ = ()
+
+    def append(self, sim_time_ns: int, values: Sequence[float]) -> None:
+        self._push((sim_time_ns, values, _time_ns()))
+
+
+def _discard(row: object) -> None:
+    pass
 
 
 # =============================================================================================
@@ -263,14 +300,17 @@ class Telemetry:
         atexit.register(self.close)
 
     # -- API used by the nodes ------------------------------------------------------------
-    def group(self, node: str, signals: Sequence[str]) -> Group:
-        """A group of scalar signals logged at ``/<node>/<signal>``. Call before the loop starts."""
+    def group(self, node: str, signals: Sequence[str], *, wall_clock: bool = False) -> Group:
+        """A group of scalar signals logged at ``/<node>/<signal>``. Call before the loop starts.
+
+        ``wall_clock=True`` stamps each row with ``time.time_ns()`` at append (see :class:`Group`).
+        """
         if self._closed:
             raise HilError("telemetry is closed")
         signals = tuple(signals)
         if not signals:
             raise HilError("a telemetry group needs at least one signal")
-        grp = Group(node, signals, self.max_buffered_rows)
+        grp = (_WallClockGroup if wall_clock else Group)(node, signals, self.max_buffered_rows, wall_clock)
         with self._groups_lock:
             clash = self._entities.intersection(grp.entities)
             if clash or len(set(grp.entities)) != len(grp.entities):
@@ -291,6 +331,7 @@ class Telemetry:
             "rows_dropped": sum(g.dropped_rows for g in groups),
             "rows_bad": sum(g.bad_rows for g in groups),
             "rows_buffered": sum(len(g._dq) for g in groups),
+            "buffer_overflows": sum(g.buffer_overflows for g in groups),
             "states_dropped": self.dropped_states,
             "cycles": self.cycles,
             "max_cycle_s": self.max_cycle_s,
@@ -321,11 +362,13 @@ class Telemetry:
         if self._thread.is_alive():
             self._notify(f"telemetry: sinks of {self.node!r} still busy after {timeout:.0f} s; not waiting")
         st = self.stats()
-        dropped = st["rows_dropped"] + sum(s.dropped_rows for s in self._streams)
+        dropped = st["rows_dropped"] + st["buffer_overflows"] + sum(s.dropped_rows for s in self._streams)
         if dropped or st["rows_bad"]:
             parts = [f"{s.label}: {s.dropped_rows} rows" for s in self._streams if s.dropped_rows]
             if st["rows_dropped"]:
                 parts.append(f"buffer full: {st['rows_dropped']} rows")
+            if st["buffer_overflows"]:
+                parts.append("and more not counted: the flusher fell far behind")
             if st["rows_bad"]:
                 parts.append(f"malformed: {st['rows_bad']} rows")
             self._notify(f"telemetry: {self.node!r} dropped telemetry ({'; '.join(parts)})")
@@ -347,6 +390,9 @@ class Telemetry:
         except BaseException as exc:  # never let the flusher die silently
             self._error(f"telemetry flusher of {self.node!r} failed: {exc!r}")
         finally:
+            with self._groups_lock:
+                for g in self._groups:
+                    g._close()
             self._shutdown_streams()
 
     def _error(self, msg: str) -> None:
@@ -366,6 +412,7 @@ class Telemetry:
                 self._send_styles(g)
         batches = [(g, rows) for g in groups if (rows := g._drain())]
         states = self._drain_states()
+        wall_now = _time_ns()
         live = [s for s in self._streams if s.healthy]
         n_rows = sum(len(rows) for _, rows in batches)
         for s in self._streams:
@@ -374,18 +421,9 @@ class Telemetry:
         if live:
             for g, rows in batches:
                 try:
-                    cols = self._convert(g, rows)
+                    self._send_batch(g, rows, live, wall_now)
                 except Exception as exc:
-                    self._error(f"telemetry: cannot convert rows of {g.entities[0]}...: {exc!r}")
-                    continue
-                if cols is None:
-                    continue
-                for path, column in cols.columns:
-                    for s in live:
-                        s.rec.send_columns(path, indexes=cols.index, columns=column)
-                    time.sleep(0)  # let the real-time thread take the GIL between entities
-                for s in live:
-                    s.sent_rows += cols.rows
+                    self._error(f"telemetry: cannot send rows of {g.entities[0]}...: {exc!r}")
             if states:
                 self._send_states(states, live)
         for s in self._streams:
@@ -422,25 +460,47 @@ class Telemetry:
         self._state_expected = last + 1
         return rows
 
-    def _convert(self, g: Group, rows: list[tuple]) -> _Columns | None:
+    def _send_batch(self, g: Group, rows: list[tuple], live: list[_Stream], wall_now: int) -> None:
+        n = len(rows)
+        try:
+            t_ns = np.fromiter(map(_SIM_NS, rows), np.int64, n)
+        except (TypeError, ValueError):
+            t_ns = np.array([int(r[0]) for r in rows], dtype=np.int64)
+        if g.wall_clock:
+            w_ns = np.fromiter(map(_WALL_NS, rows), np.int64, n)
+        else:  # estimate: the newest row was appended about now, the others sim-time earlier
+            w_ns = wall_now - (t_ns[-1] - t_ns)
+        w_ns = np.maximum.accumulate(np.maximum(w_ns, g._last_wall))
+        g._last_wall = int(w_ns[-1])
+        for lo in range(0, n, _SLICE_ROWS):
+            hi = min(n, lo + _SLICE_ROWS)
+            cols = self._convert(g, rows[lo:hi], t_ns[lo:hi], w_ns[lo:hi])
+            if cols is None:
+                continue
+            for path, column in cols.columns:
+                for s in live:
+                    s.rec.send_columns(path, indexes=cols.index, columns=column)
+                time.sleep(0)  # release the GIL: a real-time thread waiting for it gets it now
+            for s in live:
+                s.sent_rows += cols.rows
+
+    def _convert(self, g: Group, rows: list[tuple], t_ns: np.ndarray, w_ns: np.ndarray) -> _Columns | None:
         k = len(g.entities)
         n = len(rows)
-        _, t, w, v = zip(*rows)
+        values = list(map(_VALUES, rows))
+        vals = None
         try:
-            vals = np.array(v, dtype=np.float64)
-        except (ValueError, TypeError):
+            if set(map(len, values)) == {k}:
+                vals = np.fromiter(itertools.chain.from_iterable(values), np.float64, n * k).reshape(n, k)
+        except (TypeError, ValueError):
             vals = None
-        if vals is None or vals.shape != (n, k):
-            keep = [i for i, row in enumerate(v) if _row_ok(row, k)]
-            g.bad_rows += n - len(keep)
-            if not keep:
+        if vals is None:  # slow path: some rows are malformed
+            ok = np.fromiter((_row_ok(v, k) for v in values), bool, n)
+            g.bad_rows += int(n - ok.sum())
+            if not ok.any():
                 return None
-            t = [t[i] for i in keep]
-            w = [w[i] for i in keep]
-            vals = np.array([v[i] for i in keep], dtype=np.float64)
-            n = len(keep)
-        t_ns = np.fromiter(t, dtype=np.int64, count=n)
-        w_ns = np.fromiter(w, dtype=np.int64, count=n)
+            vals = np.array([v for v, good in zip(values, ok) if good], dtype=np.float64).reshape(-1, k)
+            t_ns, w_ns, n = t_ns[ok], w_ns[ok], int(ok.sum())
         index = [rr.TimeColumn(SIM_TIMELINE, duration=t_ns.view("timedelta64[ns]")),
                  rr.TimeColumn(WALL_TIMELINE, timestamp=w_ns.view("datetime64[ns]"))]
         by_signal = np.ascontiguousarray(vals.T)
@@ -476,9 +536,10 @@ class Telemetry:
                 self._error(f"telemetry: closing {s.label} failed: {exc!r}")
 
 
-def _row_ok(row: object, k: int) -> bool:
+def _row_ok(values: object, k: int) -> bool:
     try:
-        return len(row) == k and all(isinstance(x, (int, float, np.floating, np.integer)) for x in row)  # type: ignore[arg-type]
+        return len(values) == k and all(  # type: ignore[arg-type]
+            isinstance(x, (int, float, np.floating, np.integer)) for x in values)  # type: ignore[attr-defined]
     except TypeError:
         return False
 
@@ -496,6 +557,7 @@ def _warm_up() -> None:
     rr.TimeColumn(WALL_TIMELINE, timestamp=t.view("datetime64[ns]"))
     rr.Scalars.columns(scalars=np.zeros(1))
     rr.TextLog.columns(text=["x"], level=["INFO"])
+    rr.SeriesLines(names=["x"], colors=[(0, 0, 0)])
     _warmed_up = True
 
 
@@ -613,7 +675,8 @@ class TelemetrySession:
     def __init__(self, specs: Iterable[str | SinkSpec] | None, recording_id: str | None = None,
                  app_id: str = APP_ID, *, notify: Notify | None = None,
                  viewer_argv: Callable[[str, int], list[str]] = viewer_argv,
-                 serve_argv: Callable[..., list[str]] = serve_argv, merge_with_cli: bool = True) -> None:
+                 serve_argv: Callable[..., list[str]] = serve_argv, merge_with_cli: bool = True,
+                 viewer_port: int = DEFAULT_GRPC_PORT) -> None:
         self.specs = resolve_sink_specs(specs)
         self.recording_id = recording_id or str(uuid.uuid4())
         self.app_id = app_id
@@ -621,6 +684,7 @@ class TelemetrySession:
         self.viewer_argv = viewer_argv
         self.serve_argv = serve_argv
         self.merge_with_cli = merge_with_cli
+        self.viewer_port = viewer_port
         self.web_url: str | None = None
         self.grpc_urls: list[str] = []
         self.save_paths: list[Path] = []
@@ -648,7 +712,7 @@ class TelemetrySession:
         parts: list[Path] = []
         for spec in self.specs:
             if spec.kind == "spawn":
-                url, proc = start_viewer(argv_factory=self.viewer_argv)
+                url, proc = start_viewer(self.viewer_port, argv_factory=self.viewer_argv)
                 if proc is None:
                     self.notify(f"telemetry: using the Rerun viewer already listening at {url}")
                 else:

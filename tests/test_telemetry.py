@@ -1,0 +1,498 @@
+"""Telemetry: sink specs, exact round trip through a .rrd, one recording from two processes, the
+non-blocking hot path."""
+
+import os
+
+os.environ["CI"] = "1"  # Rerun analytics off, in this process and in every child
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+
+from hil.errors import HilError
+from hil.telemetry import (
+    APP_ID,
+    NullTelemetry,
+    SinkSpec,
+    Telemetry,
+    TelemetrySession,
+    add_telemetry_arguments,
+    default_sink_specs,
+    open_telemetry,
+    parse_sink_specs,
+    read_recording,
+    telemetry_options,
+)
+from hil.telemetry import blueprint as bp
+from hil.telemetry import sinks
+from hil.telemetry.sinks import HelperProcess, find_rerun_binary, free_port, grpc_url
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER_PANELS = ("Tracking: x and x_d [m]", "Control voltage u [V]", "Tracking error x_d - x [m]",
+                "Dead zone: d_hat vs d(u) [V]")
+
+
+def child_env():
+    env = dict(os.environ, CI="1", PYTHONPATH=str(REPO))
+    env.pop("DISPLAY", None)
+    env.pop("WAYLAND_DISPLAY", None)
+    return env
+
+
+# A node process as `hil demo` would start it: parses the telemetry options it was handed.
+CHILD = textwrap.dedent(r"""
+    import argparse
+    from hil.telemetry import add_telemetry_arguments, telemetry_from_args
+    p = argparse.ArgumentParser()
+    p.add_argument("node")
+    p.add_argument("--rows", type=int, default=400)
+    add_telemetry_arguments(p)
+    a = p.parse_args()
+    tel = telemetry_from_args(a.node, a)
+    if a.node == "plant":
+        signals, period = ("position/x", "valve/d_true"), 1_250_000
+    else:
+        signals, period = ("reference/x_d", "estimate/d_hat"), 2_500_000
+    g = tel.group(a.node, signals)
+    tel.state(a.node, 0, "Running")
+    for i in range(a.rows):
+        g.append(i * period + 7, (i * 1e-3, -i * 1e-3))
+    tel.state(a.node, a.rows * period, "Stopped")
+    tel.close()
+""")
+
+
+def run_children(session, rows=400, nodes=("plant", "controller")):
+    procs = [subprocess.Popen([sys.executable, "-c", CHILD, node, "--rows", str(rows), *session.child_args()],
+                              cwd=REPO, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
+             for node in nodes]
+    for p in procs:
+        out, err = p.communicate(timeout=60)
+        assert p.returncode == 0, err
+
+
+def check_two_nodes(rec, recording_id, rows=400):
+    assert rec.recording_ids == [recording_id]
+    assert rec.application_id == APP_ID
+    assert rec.entities() == ["/controller/estimate/d_hat", "/controller/reference/x_d",
+                              "/plant/position/x", "/plant/valve/d_true"]
+    t, v = rec["/plant/position/x"]
+    assert np.array_equal(t, np.arange(rows, dtype=np.int64) * 1_250_000 + 7)
+    assert np.array_equal(v, np.arange(rows) * 1e-3)
+    t, v = rec["/controller/estimate/d_hat"]
+    assert np.array_equal(t, np.arange(rows, dtype=np.int64) * 2_500_000 + 7)
+    assert np.array_equal(v, -np.arange(rows) * 1e-3)
+    assert [s for _, s in rec.texts["/plant/state"]] == ["Running", "Stopped"]
+    assert [s for _, s in rec.texts["/controller/state"]] == ["Running", "Stopped"]
+
+
+def check_blueprint(rec):
+    assert rec.has_blueprint
+    assert len(rec.blueprint_ids) == 1, "the blueprint is sent once, by the parent"
+    for name in PAPER_PANELS:
+        assert name in rec.view_names
+    for ent in (bp.PLANT_X, bp.CONTROLLER_X_D, bp.CONTROLLER_U, bp.PLANT_U_APPLIED, bp.CONTROLLER_TRACKING,
+                bp.CONTROLLER_D_HAT, bp.PLANT_D_TRUE, bp.PLANT_STATE, bp.CONTROLLER_STATE):
+        assert ent in rec.view_queries
+
+
+# =============================================================================================
+# spec parsing
+# =============================================================================================
+
+
+def test_parse_every_kind(tmp_path):
+    save = tmp_path / "new" / "dir" / "run.rrd"
+    specs = parse_sink_specs(["spawn", "connect", "connect=rerun+http://127.0.0.1:9877/proxy", "connect=9878",
+                              "serve", f"save={save}", "spawn"])
+    assert specs == [
+        SinkSpec("spawn"),
+        SinkSpec("connect", url="rerun+http://127.0.0.1:9876/proxy"),
+        SinkSpec("connect", url="rerun+http://127.0.0.1:9877/proxy"),
+        SinkSpec("connect", url="rerun+http://127.0.0.1:9878/proxy"),
+        SinkSpec("serve"),
+        SinkSpec("save", path=save),
+    ]
+    assert save.parent.is_dir(), "missing parent directories are created"
+    assert parse_sink_specs(["off"]) == [SinkSpec("off")]
+    assert parse_sink_specs([]) == [] and parse_sink_specs(None) == []
+    assert parse_sink_specs(["connect=rerun+http://localhost:9000"])[0].url == "rerun+http://localhost:9000/proxy"
+    for spec in specs:
+        assert parse_sink_specs([spec.to_arg()]) == [spec]
+
+
+@pytest.mark.parametrize("raw, message", [
+    ("fly", "unknown --rerun sink 'fly'"),
+    ("save", "needs a path: save=PATH.rrd"),
+    ("save=", "needs a path"),
+    ("save=run.txt", "must end in .rrd"),
+    ("spawn=now", "takes no value"),
+    ("serve=9090", "takes no value"),
+    ("connect=http://127.0.0.1:9876/proxy", "bad URL"),
+    ("connect=rerun+http://127.0.0.1:9876/other", "path must be /proxy"),
+    ("connect=rerun+http://127.0.0.1:99999/proxy", "bad port"),
+    ("connect=0", "port out of range"),
+])
+def test_parse_errors(raw, message):
+    with pytest.raises(HilError, match=message.replace("(", r"\(").replace("[", r"\[")):
+        parse_sink_specs([raw])
+
+
+def test_parse_unwritable_and_directory(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    with pytest.raises(HilError, match="cannot create directory"):
+        parse_sink_specs([f"save={blocker}/sub/run.rrd"])
+    (tmp_path / "d.rrd").mkdir()
+    with pytest.raises(HilError, match="is a directory"):
+        parse_sink_specs([f"save={tmp_path / 'd.rrd'}"])
+    with pytest.raises(HilError, match="cannot be combined"):
+        parse_sink_specs(["off", "spawn"])
+
+
+def test_default_rule(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sinks, "find_rerun_binary", lambda: "/usr/bin/rerun")
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert default_sink_specs() == [SinkSpec("spawn")]
+    monkeypatch.delenv("DISPLAY")
+    monkeypatch.setenv("WAYLAND_DISPLAY", "wayland-0")
+    assert default_sink_specs() == [SinkSpec("spawn")]
+    monkeypatch.delenv("WAYLAND_DISPLAY")
+    (spec,) = default_sink_specs()
+    assert spec.kind == "save" and spec.path.parent == Path("runs") and spec.path.suffix == ".rrd"
+    assert (tmp_path / "runs").is_dir()
+    # a display but no viewer binary: save as well
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setattr(sinks, "find_rerun_binary", lambda: None)
+    assert default_sink_specs()[0].kind == "save"
+
+
+def test_arguments_and_child_args_round_trip(tmp_path):
+    parser = argparse.ArgumentParser()
+    add_telemetry_arguments(parser)
+    help_text = parser.format_help()
+    for kind in ("spawn", "connect", "serve", "save=PATH.rrd", "off"):
+        assert kind in help_text
+    assert "--rerun-recording-id" not in help_text
+    args = parser.parse_args(["--rerun", "connect=9000", "--rerun", f"save={tmp_path / 'a.rrd'}"])
+    opts = telemetry_options(args)
+    assert opts.specs == ["connect=9000", f"save={tmp_path / 'a.rrd'}"] and opts.recording_id is None
+    assert opts.app_id == APP_ID and opts.send_blueprint
+    assert telemetry_options(parser.parse_args([])).specs == []
+
+    with TelemetrySession.for_parent([f"save={tmp_path / 'run.rrd'}"], notify=lambda m: None) as session:
+        opts = telemetry_options(parser.parse_args(session.child_args()))
+        assert opts.recording_id == session.recording_id and opts.app_id == APP_ID
+        assert not opts.send_blueprint
+        assert parse_sink_specs(opts.specs) == [SinkSpec("part", path=session.part_dir)]
+    off = TelemetrySession.for_parent(["off"])
+    assert off.child_args()[:2] == ["--rerun", "off"]
+    off.finish()
+
+
+# =============================================================================================
+# one process
+# =============================================================================================
+
+
+def test_single_process_save_round_trip_is_exact(tmp_path):
+    path = tmp_path / "out" / "single.rrd"
+    tel = open_telemetry("plant", [f"save={path}"], recording_id="rec-single", notify=lambda m: None)
+    assert isinstance(tel, Telemetry)
+    fast = tel.group("plant", ["position/x", "valve/d_true", "supply/P_s"])
+    slow = tel.group("controller", ["timing/overruns"])
+    times = [0, 1, 1_234_567_891, 2_500_000_000, 999, 10**15 + 3]  # not in order on purpose
+    rows = [(0.1, -1.1, 7e6), (1e-300, 0.0, -0.0), (np.pi, np.e, 1e300), (-5.5, 0.9, 1.0), (2.0, 3.0, 4.0),
+            (1 / 3, 2 / 3, 6.02214076e23)]
+    for t, row in zip(times, rows):
+        fast.append(t, row)
+    for k in range(5):
+        slow.append(k * 2_500_000, (float(k),))
+    tel.state("plant", 1_234_567_891, "Running")
+    tel.state("controller", 5, "Fault", level="ERROR")
+    tel.close()
+    after = time.time_ns()
+    st = tel.stats()
+    assert st["rows_appended"] == 11 and st["rows_dropped"] == 0
+    assert st["sinks"][f"save={path}"]["sent_rows"] == 11
+
+    rec = read_recording(path)
+    assert rec.recording_id == "rec-single" and rec.application_id == APP_ID
+    assert rec.entities() == ["/controller/timing/overruns", "/plant/position/x", "/plant/supply/P_s",
+                              "/plant/valve/d_true"]
+    order = np.argsort(times, kind="stable")
+    for j, ent in enumerate(["/plant/position/x", "/plant/valve/d_true", "/plant/supply/P_s"]):
+        t, v = rec[ent]
+        assert t.dtype == np.int64
+        assert t.tolist() == [times[i] for i in order]
+        assert v.tolist() == [rows[i][j] for i in order]
+        assert (rec.wall_ns[ent] <= after).all()
+    t, v = rec["/controller/timing/overruns"]
+    assert t.tolist() == [0, 2_500_000, 5_000_000, 7_500_000, 10_000_000] and v.tolist() == [0, 1, 2, 3, 4]
+    assert rec.texts == {"/controller/state": [(5, "Fault")], "/plant/state": [(1_234_567_891, "Running")]}
+    check_blueprint(rec)
+
+
+def test_full_buffer_drops_oldest_and_counts(tmp_path):
+    path = tmp_path / "drops.rrd"
+    tel = open_telemetry("plant", [f"save={path}"], notify=lambda m: None, period=3600, max_buffered_rows=100)
+    g = tel.group("plant", ["position/x"])
+    for i in range(300):
+        g.append(i, (float(i),))
+    g.append(300, ("not a number",))
+    g.append(301, (1.0, 2.0))
+    tel.close()
+    st = tel.stats()
+    assert st["rows_appended"] == 302 and st["rows_dropped"] == 202 and st["rows_bad"] == 2
+    assert st["buffer_overflows"] == 0
+    t, v = read_recording(path)["/plant/position/x"]
+    assert t.tolist() == list(range(202, 300)) and v.tolist() == [float(i) for i in range(202, 300)]
+    g.append(999, (1.0,))  # after close: discarded, nothing grows
+    assert st["rows_buffered"] == 0 and len(g._dq) == 0
+
+
+def test_hard_bound_when_the_flusher_falls_far_behind(tmp_path):
+    tel = open_telemetry("plant", [f"save={tmp_path / 'hard.rrd'}"], notify=lambda m: None, period=3600,
+                         max_buffered_rows=100)
+    g = tel.group("plant", ["position/x"])
+    for i in range(10_000):
+        g.append(i, (float(i),))
+    assert tel.stats()["rows_buffered"] == 400, "memory stays bounded without the flusher"
+    tel.close()
+    st = tel.stats()
+    assert st["buffer_overflows"] == 1 and st["rows_dropped"] == 300
+    t, _ = read_recording(tmp_path / "hard.rrd")["/plant/position/x"]
+    assert t.tolist() == list(range(9_900, 10_000))
+
+
+def test_wall_time(tmp_path):
+    path = tmp_path / "wall.rrd"
+    tel = open_telemetry("plant", [f"save={path}"], notify=lambda m: None)
+    est = tel.group("plant", ["position/x"])
+    exact = tel.group("controller", ["command/u"], wall_clock=True)
+    before = time.time_ns()
+    stamps = []
+    for k in range(20):
+        est.append(k * 2_500_000, (0.0,))
+        stamps.append(time.time_ns())
+        exact.append(k * 2_500_000, (0.0,))
+        time.sleep(0.0025)
+    tel.close()
+    after = time.time_ns()
+    rec = read_recording(path)
+    w = rec.wall_ns["/controller/command/u"]
+    assert (w >= np.array(stamps)).all() and (w <= after).all()
+    w = rec.wall_ns["/plant/position/x"]
+    assert (np.diff(w) >= 0).all() and w[0] >= before - 10**9 and w[-1] <= after
+
+
+def test_group_rules(tmp_path):
+    tel = open_telemetry("plant", [f"save={tmp_path / 'g.rrd'}"], notify=lambda m: None)
+    grp = tel.group("plant", bp.PLANT_SIGNALS)
+    assert grp.entities == bp.PLANT_ENTITIES
+    with pytest.raises(HilError, match="two groups"):
+        tel.group("plant", ["position/x"])
+    with pytest.raises(HilError, match="at least one"):
+        tel.group("plant", [])
+    tel.close()
+    tel.close()  # idempotent
+    with pytest.raises(HilError, match="closed"):
+        tel.group("plant", ["other/y"])
+
+
+def test_null_telemetry_does_nothing_and_is_cheap(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    threads = {t.ident for t in __import__("threading").enumerate()}
+    tel = open_telemetry("plant", ["off"])
+    assert isinstance(tel, NullTelemetry) and not tel.enabled
+    grp = tel.group("plant", ["position/x", "velocity/x_dot"])
+    assert grp.entities == ("/plant/position/x", "/plant/velocity/x_dot")
+    t0 = time.perf_counter()
+    for i in range(100_000):
+        grp.append(i, (1.0, 2.0))
+    elapsed = time.perf_counter() - t0
+    tel.state("plant", 0, "Running")
+    tel.close()
+    assert elapsed < 2.0  # ~10 ms expected; only a gross regression fails
+    assert {t.ident for t in __import__("threading").enumerate()} == threads
+    assert list(tmp_path.iterdir()) == []
+
+
+# The sink points at a port where nothing listens. Runs in a child: at exit Rerun waits several
+# seconds for a gRPC server that never comes, so the child leaves with os._exit once it reported.
+DEAD = textwrap.dedent(r"""
+    import json, os, time, socket
+    from hil.telemetry import open_telemetry
+    s = socket.socket(); s.bind(("127.0.0.1", 0)); port = s.getsockname()[1]; s.close()
+    N, CAP = 100_000, 50_000
+    def run(tel):
+        g = tel.group("plant", ["position/x", "velocity/x_dot", "valve/u_applied"])
+        worst, t0 = 0.0, time.perf_counter()
+        for rnd in range(3):
+            for i in range(N):
+                a = time.perf_counter()
+                g.append((rnd * N + i) * 1_250_000, (1.0, 2.0, 3.0))
+                d = time.perf_counter() - a
+                if d > worst: worst = d
+            time.sleep(1.2)   # let the flusher notice that the sink does not keep up
+        total = time.perf_counter() - t0 - 3 * 1.2
+        return total, worst, tel.stats()
+    null_total, _, _ = run(open_telemetry("plant", ["off"]))
+    tel = open_telemetry("plant", [f"connect={port}"], notify=lambda m: None,
+                         max_buffered_rows=CAP, flush_timeout=0.3, close_timeout=0.5)
+    total, worst, mid = run(tel)
+    a = time.perf_counter(); tel.close(timeout=3.0); close_s = time.perf_counter() - a
+    print(json.dumps({"null": null_total, "real": total, "worst": worst, "mid": mid,
+                      "end": tel.stats(), "close_s": close_s, "N": N, "CAP": CAP}), flush=True)
+    os._exit(0)
+""")
+
+
+def test_absent_viewer_never_blocks_the_loop():
+    r = subprocess.run([sys.executable, "-c", DEAD], cwd=REPO, env=child_env(), capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    n_total = 3 * res["N"]
+    # appends cost about the same as the null ones (generous: only a blocked loop fails)
+    assert res["real"] < 20 * res["null"] + 1.0, res
+    mid, end = res["mid"], res["end"]
+    assert mid["rows_buffered"] <= res["CAP"]
+    (sink,) = end["sinks"].values()
+    assert not sink["healthy"] and sink["last_error"]
+    assert sink["dropped_rows"] > 0
+    # every row is accounted for: sent (into Rerun's queue before the sink was found dead),
+    # dropped for the sink, or dropped from a full buffer
+    assert end["buffer_overflows"] == 0
+    assert sink["sent_rows"] + sink["dropped_rows"] + end["rows_dropped"] == n_total == end["rows_appended"]
+    assert sink["sent_rows"] < n_total / 2, "Rerun's queue towards a dead sink stays bounded"
+    assert res["close_s"] < 10
+
+
+# =============================================================================================
+# two processes, one recording
+# =============================================================================================
+
+
+def test_two_children_save_one_file(tmp_path):
+    out = tmp_path / "runs" / "demo.rrd"
+    copy = tmp_path / "copy.rrd"
+    messages = []
+    with TelemetrySession.for_parent([f"save={out}", f"save={copy}"], notify=messages.append) as session:
+        assert session.part_dir.is_dir()
+        run_children(session)
+    assert out.is_file() and copy.is_file()
+    assert not session.part_dir.exists(), "part files are removed after the merge"
+    assert sorted(p.name for p in out.parent.iterdir()) == ["demo.rrd"]
+    for path in (out, copy):
+        rec = read_recording(path)
+        check_two_nodes(rec, session.recording_id)
+        check_blueprint(rec)
+    assert any(f"rerun {out}" in m for m in messages)
+
+
+def test_merge_without_cli_and_in_process_nodes(tmp_path):
+    out = tmp_path / "py.rrd"
+    with TelemetrySession.for_parent([f"save={out}"], notify=lambda m: None, merge_with_cli=False) as session:
+        run_children(session, rows=50, nodes=("plant",))
+        tel = session.open("controller")  # a node in the parent process, as in `hil simulate`
+        g = tel.group("controller", ["reference/x_d", "estimate/d_hat"])
+        tel.state("controller", 0, "Running")
+        for i in range(50):
+            g.append(i * 2_500_000 + 7, (i * 1e-3, -i * 1e-3))
+        tel.state("controller", 50 * 2_500_000, "Stopped")
+    rec = read_recording(out)
+    check_two_nodes(rec, session.recording_id, rows=50)
+    check_blueprint(rec)
+
+
+def _listening(pid):
+    return {(c.laddr.ip, c.laddr.port) for c in psutil.Process(pid).net_connections(kind="inet")
+            if c.status == psutil.CONN_LISTEN}
+
+
+def _sniffer(url, path):
+    """A Rerun gRPC client that saves everything the server at ``url`` holds into ``path``."""
+    return HelperProcess([find_rerun_binary(), "--connect", url, "--save", str(path), "--bind", "127.0.0.1",
+                          "--port", str(free_port())], "sniffer")
+
+
+def _wait_for(path, entities, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.is_file():
+            try:
+                rec = read_recording(path)
+                if set(entities) <= set(rec):
+                    return rec
+            except HilError:
+                pass
+        time.sleep(0.3)
+    raise AssertionError(f"{path} never got {entities}")
+
+
+ALL_ENTITIES = ("/plant/position/x", "/plant/valve/d_true", "/controller/reference/x_d",
+                "/controller/estimate/d_hat")
+
+
+@pytest.mark.skipif(find_rerun_binary() is None, reason="needs the rerun CLI")
+def test_serve_two_children_one_recording_and_a_file(tmp_path):
+    out = tmp_path / "served.rrd"
+    session = TelemetrySession.for_parent(["serve", f"save={out}"], notify=lambda m: None)
+    try:
+        (server,) = session.servers
+        assert all(ip == "127.0.0.1" for ip, _ in _listening(server.pid)), _listening(server.pid)
+        assert len(_listening(server.pid)) == 2  # gRPC and the web viewer
+        opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+        with opener.open(session.web_url, timeout=10) as resp:
+            assert resp.status == 200 and b"<html" in resp.read(2000).lower()
+        run_children(session)
+        sniffer = _sniffer(session.grpc_urls[0], tmp_path / "sniffed.rrd")
+        try:
+            seen = _wait_for(tmp_path / "sniffed.rrd", ALL_ENTITIES)
+        finally:
+            sniffer.stop()
+    finally:
+        session.finish()
+    assert not server.alive()
+    check_two_nodes(seen, session.recording_id)
+    check_blueprint(seen)
+    check_two_nodes(read_recording(out), session.recording_id)
+
+
+@pytest.mark.skipif(find_rerun_binary() is None, reason="needs the rerun CLI")
+def test_spawn_children_connect_to_the_started_viewer(tmp_path):
+    """No display here, so the native viewer is replaced by a headless gRPC server that saves what it
+    receives; the rest of the spawn path (start, wait for the port, children connect) is real."""
+    received = tmp_path / "viewer.rrd"
+    port = free_port()
+
+    def stand_in(binary, port):
+        return [binary, "--serve-grpc", "--port", str(port), "--bind", "127.0.0.1", "--save", str(received)]
+
+    session = TelemetrySession.for_parent(["spawn"], viewer_argv=stand_in, viewer_port=port,
+                                          notify=lambda m: None)
+    viewer = session.viewer_process
+    try:
+        assert session.child_args()[:2] == ["--rerun", f"connect={grpc_url(port)}"]
+        run_children(session)
+        session.finish()
+        assert viewer.alive(), "the spawned viewer outlives the run"
+        rec = _wait_for(received, ALL_ENTITIES)
+    finally:
+        viewer.stop()
+    check_two_nodes(rec, session.recording_id)
+    check_blueprint(rec)

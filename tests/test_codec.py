@@ -199,7 +199,7 @@ def test_first_frame_accepted_whatever_counter(plant, controller):
     assert controller.decode(frames[6]) is not None  # counter 6 first
     _expect(controller, frames[3], "counter_gap")  # 3 after 6 is 13 ahead
     frames += [plant.encode("PlantSensors", SAMPLES["PlantSensors"]) for _ in range(2)]
-    _expect(controller, frames[8], "counter_gap")  # resynchronised on 3; 8 is 5 ahead
+    _expect(controller, frames[8], "counter_gap")  # 8 continues neither 6 nor the stray 3
 
 
 def test_crc_matches_cantools_reference():
@@ -250,6 +250,25 @@ def test_counter_gap_and_resync(plant, controller):
     _expect(controller, f2, "counter_gap")  # f1 lost
     assert controller.decode(f3) is not None  # re-synchronised on f2
     assert controller.stats.rx_accepted == 2
+
+
+def test_stray_frame_does_not_break_the_sequence(plant, controller, db):
+    f0, f1 = (plant.encode("PlantSensors", SAMPLES["PlantSensors"]) for _ in range(2))
+    stray_source = Codec("Plant", db=db)
+    for _ in range(9):
+        stray = stray_source.encode("PlantSensors", SAMPLES["PlantSensors"])  # valid CRC, counter 8
+    assert controller.decode(f0) is not None
+    _expect(controller, stray, "counter_gap")
+    assert controller.decode(f1) is not None  # the real sequence goes on
+    _expect(controller, f0, "counter_gap")  # an old frame replayed later is foreign too
+
+
+def test_out_of_range_frame_does_not_move_the_sequence(plant, controller):
+    f0, f1 = (plant.encode("PlantSensors", SAMPLES["PlantSensors"]) for _ in range(2))
+    assert controller.decode(f0) is not None
+    forged = _patch_raw(f1, plant.data_id("PlantSensors"), 12, 20, 524287)  # counter 1, out of range
+    _expect(controller, forged, "out_of_range")
+    assert controller.decode(f1) is not None  # the real frame with that counter is not a repeat
 
 
 def test_counter_wrap_is_in_sequence(plant, controller):

@@ -210,7 +210,8 @@ class _MessageSpec:
 
     __slots__ = (
         "message", "name", "frame_id", "length", "data_id", "max_delta", "own",
-        "tx_signals", "tx_raw", "tx_counter", "rx_signals", "rx_last_counter", "cycle_time_s",
+        "tx_signals", "tx_raw", "tx_counter", "rx_signals", "rx_last_counter", "rx_candidate",
+        "cycle_time_s",
     )
 
     def __init__(self, db: cantools.database.can.Database, message: Any, node: str) -> None:
@@ -294,6 +295,7 @@ class _MessageSpec:
         self.tx_raw = {sig.name: 0 for sig in message.signals}
         self.tx_counter = 0
         self.rx_last_counter: int | None = None
+        self.rx_candidate: int | None = None  # counter of the last frame rejected for a gap
 
 
 # --------------------------------------------------------------------------------------------
@@ -431,9 +433,10 @@ class Codec:
         (counters, states, flags) as ints. Never raises.
 
         E2E: the first frame of an ID is accepted whatever its counter. A counter equal to the
-        last one is a repeat; a counter advanced by more than ``E2E_MaxDeltaCounter`` is a gap,
-        rejected, and the receiver re-synchronises on it. The sequence state follows every frame
-        that passes the CRC and counter checks, also one then rejected as out of range.
+        last accepted one is a repeat; a counter advanced by more than ``E2E_MaxDeltaCounter`` is
+        a gap and rejected; the receiver re-synchronises when the next frame continues from the
+        rejected one (after a real loss), while a single stray frame leaves the sequence as it
+        was. Only accepted frames move the sequence on: a frame rejected as out of range does not.
         """
         stats = self.stats
         try:
@@ -463,9 +466,12 @@ class Codec:
                 if delta == 0:
                     return self._reject("counter_repeat", msg)
                 if delta > spec.max_delta:
-                    spec.rx_last_counter = counter
-                    return self._reject("counter_gap", msg)
-            spec.rx_last_counter = counter
+                    # Frames were lost, or this one is foreign. Re-synchronise only when the next
+                    # frame continues from it, so a single stray frame cannot break the sequence.
+                    candidate = spec.rx_candidate
+                    spec.rx_candidate = counter
+                    if candidate is None or not 0 < ((counter - candidate) & 0x0F) <= spec.max_delta:
+                        return self._reject("counter_gap", msg)
 
             values = spec.message.decode(data, decode_choices=False, scaling=False)
             del values[CRC_SIGNAL]
@@ -475,6 +481,9 @@ class Codec:
                     return self._reject("out_of_range", msg)
                 if not identity:
                     values[sig_name] = r * scale + offset
+            # Only an accepted frame moves the sequence on.
+            spec.rx_last_counter = counter
+            spec.rx_candidate = None
         except Exception as exc:  # noqa: BLE001 - never raise into the caller's loop
             LOG.debug("decode of %r failed: %s: %s", msg, type(exc).__name__, exc)
             return self._reject("decode_error", msg)
@@ -500,3 +509,4 @@ class Codec:
         """Forget the received counters (the next frame of each ID is accepted whatever its counter)."""
         for spec in self._by_name.values():
             spec.rx_last_counter = None
+            spec.rx_candidate = None

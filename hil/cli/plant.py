@@ -22,6 +22,8 @@ def add_subparser(subparsers) -> None:
                    help="close the valve (0 V) after N control periods without a valid command (default 4)")
     p.add_argument("--command-wait", type=positive_float, default=0.9e-3, metavar="S",
                    help="how long a control-boundary step waits for its command, real time (default 0.0009)")
+    p.add_argument("--reply-timeout", type=positive_float, default=2.0, metavar="S",
+                   help="lockstep: fail when the other node is silent this long (default 2; five times that for the first frame)")
     add_telemetry_arguments(p)
     p.set_defaults(func=run)
 
@@ -35,6 +37,7 @@ def run(args) -> int:
         raise HilError("--watchdog-periods must be at least 1")
     cfg = PlantNodeConfig(scenario=scenario, duration_s=args.duration or scenario.spec.run.duration_s,
                           lockstep=args.lockstep, watchdog_periods=args.watchdog_periods,
-                          command_wait_s=args.command_wait, busy_poll=args.busy_poll)
+                          command_wait_s=args.command_wait, busy_poll=args.busy_poll,
+                          reply_timeout_s=args.reply_timeout, start_wait_s=5 * args.reply_timeout)
     tel = telemetry_from_args("plant", args)
     return run_node("plant", args, lambda port: PlantNode(cfg, port, tel), tel)

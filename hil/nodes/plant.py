@@ -217,12 +217,14 @@ class PlantNode:
 
     def run(self) -> None:
         self.tel.state(PLANT, 0, BOOTING)
+        self.loop_start = self.clock()
         try:
             if self.cfg.lockstep:
                 self._run_lockstep()
             else:
                 self._run_realtime()
         finally:
+            self.loop_wall_s = self.clock() - self.loop_start
             self._set_state(STOPPED, self.steps_done * self.h)
             self._heartbeat()
 
@@ -271,27 +273,28 @@ class PlantNode:
         clock = self.clock
         ratio = self.ratio
         step = 0
-        first = True
+        timeout = cfg.start_wait_s
+        counter = self._publish_sensors(step, clock())
         while step < self.n_steps:
-            now = clock()
-            counter = self._publish_sensors(step, now)
             if counter is None:
                 raise NodeFailure(f"plant: cannot send the sensor frame of step {step}")
-            timeout = cfg.start_wait_s if first else cfg.reply_timeout_s
-            if not self._wait_command(step, counter, now + timeout):
+            if not self._wait_command(step, counter, clock() + timeout):
                 k = step // ratio
                 raise NodeFailure(
                     f"lockstep: no command for control step {k} (t = {k * self.h * ratio:.4f} s) within "
                     f"{timeout:g} s: the controller is not answering on this bus")
-            first = False
-            for _ in range(ratio):
-                if step >= self.n_steps:
-                    break
+            timeout = cfg.reply_timeout_s
+            first = step
+            for _ in range(min(ratio, self.n_steps - step)):
                 self._watchdog(step, step * self.h, clock())
-                self._integrate(step, self.fresh)
-                self.fresh = False
-                self._periodic(step, clock())
+                self._integrate(step, step == first)
                 step += 1
+            self.fresh = False
+            # The next sample goes out before the bookkeeping: the controller works meanwhile.
+            if step < self.n_steps:
+                counter = self._publish_sensors(step, clock())
+            for j in range(first, step):
+                self._periodic(j, clock())
 
     # ------------------------------------------------------------------ results
 
@@ -306,6 +309,7 @@ class PlantNode:
             "mode": "lockstep" if self.cfg.lockstep else "realtime",
             "steps": self.steps_done,
             "sim_time_s": self.steps_done * self.h,
+            "loop_wall_s": getattr(self, "loop_wall_s", None),
             "state": self.state,
             "state_changes": self.state_changes,
             "deadline_misses": self.deadline_misses,

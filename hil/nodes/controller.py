@@ -31,6 +31,8 @@ from .port import EMPTY, BusPort, RateMeter
 
 LOG = logging.getLogger(__name__)
 
+BUSY_POLL_S = 300e-6  # with busy_poll: spin this long on the socket before sleeping in select
+
 RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "x_d", "u", "u_hat", "d_hat", "e", "sensor_counter", "fresh")
 
 
@@ -100,12 +102,16 @@ class ControllerNode:
                 self._handle(decoded)
 
     def _wait_sample(self, deadline: float) -> bool:
-        port, clock, spin = self.port, self.clock, self.cfg.busy_poll
+        port, clock = self.port, self.clock
+        # Busy polling spins only briefly, then sleeps in select: fast when the answer is quick,
+        # and it yields the core when the other node is not running (2 cores, other load).
+        spin_until = clock() + BUSY_POLL_S if self.cfg.busy_poll else 0.0
         while True:
-            remaining = deadline - clock()
+            now = clock()
+            remaining = deadline - now
             if remaining <= 0:
                 return False
-            decoded = port.poll(0.0 if spin else remaining)
+            decoded = port.poll(0.0 if now < spin_until else remaining)
             if decoded and self._handle(decoded):
                 return True
 

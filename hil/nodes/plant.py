@@ -38,6 +38,8 @@ from .port import EMPTY, BusPort, RateMeter
 
 LOG = logging.getLogger(__name__)
 
+BUSY_POLL_S = 300e-6  # with busy_poll: spin this long on the socket before sleeping in select
+
 # Columns of the plant's per-step record.
 RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "u", "d", "p_s", "p_l", "fresh_command")
 
@@ -119,12 +121,16 @@ class PlantNode:
 
     def _wait_command(self, step: int, expect: int, deadline: float) -> bool:
         """Receive until the command echoing ``expect`` arrives or ``deadline``; True if it came."""
-        port, clock, spin = self.port, self.clock, self.cfg.busy_poll
+        port, clock = self.port, self.clock
+        # Busy polling spins only briefly, then sleeps in select: fast when the answer is quick,
+        # and it yields the core when the other node is not running (2 cores, other load).
+        spin_until = clock() + BUSY_POLL_S if self.cfg.busy_poll else 0.0
         while True:
-            remaining = deadline - clock()
+            now = clock()
+            remaining = deadline - now
             if remaining <= 0:
                 return False
-            decoded = port.poll(0.0 if spin else remaining)
+            decoded = port.poll(0.0 if now < spin_until else remaining)
             if decoded and self._handle(decoded, step, clock(), expect):
                 return True
 

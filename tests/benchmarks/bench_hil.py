@@ -1,0 +1,147 @@
+"""HIL loop over the bus: real-time deadline misses and latency, lockstep speed beside the raw RTT.
+
+    python tests/benchmarks/bench_hil.py [--realtime-s 60] [--lockstep-s 60] [--fifo]
+
+Runs, in one go and on the same default bus (udp_multicast, interface-local group, fresh ports):
+  1. a real-time `hil demo` of --realtime-s seconds: deadline misses (all, and those inside host
+     stalls), sensor-to-command latency p50/p99/max, period jitter of both nodes;
+  2. a lockstep `hil demo` of --lockstep-s seconds: simulated seconds per wall second of the loop;
+  3. the raw ping-pong round trip of the same bus (tests/benchmarks/bench_bus_roundtrip.py, busy
+     polling as lockstep does, and blocking as real time does), so the lockstep figure can be read
+     against what the bus itself allows.
+Not a test: figures depend on the machine and its stalls. The last line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+os.environ.setdefault("CI", "1")
+
+from hil.bus.config import parse_bus_spec  # noqa: E402
+from hil.demo import DemoOptions, run_demo  # noqa: E402
+from hil.scenario import load_scenario  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+
+
+def demo(duration: float, lockstep: bool, fifo: bool) -> dict:
+    scenario = load_scenario("paper-constant")
+    with tempfile.TemporaryDirectory() as d:
+        opts = DemoOptions(scenario=scenario, scenario_ref="paper-constant", duration_s=duration,
+                           bus=parse_bus_spec(None), lockstep=lockstep, realtime_priority=fifo,
+                           telemetry_args=["--rerun", "off"], run_dir=Path(d))
+        res = run_demo(opts)
+    if not res.ok:
+        raise SystemExit(f"demo failed: {res.failures}")
+    return res.reports
+
+
+ECHO = """
+import sys, can
+from hil.bus.config import parse_bus_spec, open_bus
+bus = open_bus(parse_bus_spec(None, ["port=" + sys.argv[1]]))
+print("ready", flush=True)
+poll = sys.argv[2] == "poll"
+while True:
+    m = bus.recv(0.0 if poll else 1.0)
+    if m is None or m.arbitration_id != 0x7A0:
+        continue
+    if m.data[0] == 0xFF:
+        break
+    bus.send(can.Message(arbitration_id=0x7A1, data=m.data, is_extended_id=False))
+bus.shutdown()
+"""
+
+
+def rtt(n: int, poll: bool) -> dict:
+    """Unpaced ping-pong between two processes, back to back like lockstep (python-can only)."""
+    import time
+
+    import can
+
+    from hil.bus.config import fresh_port, open_bus
+    from hil.timing import TimingStats
+
+    port = fresh_port()
+    child = subprocess.Popen([sys.executable, "-c", ECHO, str(port), "poll" if poll else "block"],
+                             stdout=subprocess.PIPE, text=True)
+    child.stdout.readline()
+    bus = open_bus(parse_bus_spec(None, [f"port={port}"]))
+    stats = TimingStats()
+    try:
+        for i in range(n + 50):
+            t0 = time.perf_counter()
+            bus.send(can.Message(arbitration_id=0x7A0, data=bytes([i & 0x7F] * 8), is_extended_id=False))
+            while True:
+                m = bus.recv(0.0 if poll else 0.05)
+                if m is None and not poll:
+                    break
+                if m is not None and m.arbitration_id == 0x7A1:
+                    break
+                if time.perf_counter() - t0 > 0.05:
+                    break
+            if i >= 50:
+                stats.add(time.perf_counter() - t0)
+        bus.send(can.Message(arbitration_id=0x7A0, data=bytes([0xFF] * 8), is_extended_id=False))
+    finally:
+        bus.shutdown()
+        child.wait(5)
+    s = stats.summary()
+    return {"p50_us": s["p50"] * 1e6, "p99_us": s["p99"] * 1e6, "max_us": s["max"] * 1e6}
+
+
+def us(v) -> str:
+    return "n/a" if v is None else f"{v * 1e6:.0f} us"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--realtime-s", type=float, default=60.0)
+    ap.add_argument("--lockstep-s", type=float, default=60.0)
+    ap.add_argument("--rtt-n", type=int, default=4000)
+    ap.add_argument("--fifo", action="store_true", help="SCHED_FIFO in both nodes (real-time run)")
+    args = ap.parse_args()
+    result = {}
+
+    rep = demo(args.realtime_s, False, args.fifo)
+    p, c = rep["plant"], rep["controller"]
+    periods = p["control_periods"]
+    lat = p["latency_s"]
+    print(f"real time, {args.realtime_s:g} s at 400 Hz{' (SCHED_FIFO)' if args.fifo else ''}:")
+    print(f"  deadline misses {p['deadline_misses']} of {periods} ({100 * p['deadline_misses'] / periods:.3f} %), "
+          f"of which {p['deadline_misses_in_stalls']} inside host stalls "
+          f"(outside stalls: {100 * (p['deadline_misses'] - p['deadline_misses_in_stalls']) / periods:.3f} %)")
+    print(f"  sensor-to-command latency p50 {us(lat['p50'])}  p99 {us(lat['p99'])}  max {us(lat['max'])}")
+    print(f"  plant period lateness p50 {us(p['jitter_s']['p50'])} p99 {us(p['jitter_s']['p99'])}; "
+          f"controller p50 {us(c['jitter_s']['p50'])} p99 {us(c['jitter_s']['p99'])}; "
+          f"controller late samples {c['late_samples']}, overruns {c['loop_overruns']}")
+    result["realtime"] = {"deadline_miss_percent": 100 * p["deadline_misses"] / periods,
+                          "deadline_misses": p["deadline_misses"], "in_stalls": p["deadline_misses_in_stalls"],
+                          "latency_p50_s": lat["p50"], "latency_p99_s": lat["p99"], "latency_max_s": lat["max"]}
+
+    rep = demo(args.lockstep_s, True, False)
+    p = rep["plant"]
+    factor = p["sim_time_s"] / p["loop_wall_s"]
+    per_step = p["loop_wall_s"] / p["control_periods"]
+    print(f"lockstep, {args.lockstep_s:g} s: loop {p['loop_wall_s']:.2f} s wall -> {factor:.1f}x real time, "
+          f"{per_step * 1e6:.0f} us per control step; latency p50 {us(p['latency_s']['p50'])}")
+    raw_poll = rtt(args.rtt_n, True)
+    raw_block = rtt(args.rtt_n, False)
+    print(f"raw round trip of the same bus: busy-polling p50 {raw_poll['p50_us']:.0f} us p99 {raw_poll['p99_us']:.0f} us; "
+          f"blocking p50 {raw_block['p50_us']:.0f} us p99 {raw_block['p99_us']:.0f} us")
+    print(f"  lockstep step / raw busy-poll RTT p50 = {per_step * 1e6 / raw_poll['p50_us']:.2f}")
+    result["lockstep"] = {"realtime_factor": factor, "us_per_step": per_step * 1e6,
+                          "raw_rtt_poll_p50_us": raw_poll["p50_us"], "raw_rtt_block_p50_us": raw_block["p50_us"]}
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

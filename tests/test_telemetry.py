@@ -331,54 +331,97 @@ def test_null_telemetry_does_nothing_and_is_cheap(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-# The sink points at a port where nothing listens. Runs in a child: at exit Rerun waits several
-# seconds for a gRPC server that never comes, so the child leaves with os._exit once it reported.
-DEAD = textwrap.dedent(r"""
-    import json, os, time, socket
+def _append_rounds(tel, rounds, n, pause):
+    g = tel.group("plant", ["position/x", "velocity/x_dot", "valve/u_applied"])
+    spent = 0.0
+    for rnd in range(rounds):
+        t0 = time.perf_counter()
+        for i in range(n):
+            g.append((rnd * n + i) * 1_250_000, (1.0, 2.0, 3.0))
+        spent += time.perf_counter() - t0
+        time.sleep(pause)  # let the flusher run
+    return spent
+
+
+def test_absent_viewer_costs_the_loop_nothing_and_is_picked_up_later(tmp_path):
+    """Nothing listens at the connect URL: rows are dropped and counted, appends stay as cheap as
+    the null ones; when a server starts listening the sink connects and gets the rest."""
+    port = free_port()
+    url = grpc_url(port)
+    messages = []
+    null_s = _append_rounds(open_telemetry("plant", ["off"]), 2, 100_000, 0.0)
+    tel = open_telemetry("plant", [f"connect={port}"], notify=messages.append, max_buffered_rows=50_000)
+    real_s = _append_rounds(tel, 2, 100_000, 0.4)
+    assert real_s < 20 * null_s + 1.0, (real_s, null_s)  # generous: only a blocked loop fails
+    st = tel.stats()
+    assert st["rows_buffered"] <= 50_000 and st["buffer_overflows"] == 0
+    (sink,) = st["sinks"].values()
+    assert not sink["healthy"] and sink["sent_rows"] == 0
+    assert sink["dropped_rows"] + st["rows_dropped"] + st["rows_buffered"] == 200_000
+    assert any("nothing listens" in m for m in messages)
+
+    received = tmp_path / "late.rrd"
+    server = HelperProcess([find_rerun_binary(), "--serve-grpc", "--port", str(port), "--bind", "127.0.0.1",
+                            "--save", str(received)], "late-server")
+    try:
+        server.wait_listening(port)
+        deadline = time.monotonic() + 10
+        while not tel.stats()["sinks"][f"connect={url}"]["healthy"] and time.monotonic() < deadline:
+            time.sleep(0.1)
+        g = tel.group("plant", ["position/late"])
+        for i in range(100):
+            g.append(i, (float(i),))
+        tel.close(timeout=20)
+        (sink,) = tel.stats()["sinks"].values()
+        assert sink["healthy"] and sink["sent_rows"] == 100
+        rec = _wait_for(received, ["/plant/position/late"])
+    finally:
+        server.stop()
+    assert rec["/plant/position/late"][1].tolist() == [float(i) for i in range(100)]
+    assert rec.has_blueprint
+
+
+# The server accepts TCP connections and never answers, like a hung viewer. Runs in a child: at
+# exit Rerun waits several seconds for it, so the child leaves with os._exit once it reported.
+HUNG = textwrap.dedent(r"""
+    import json, os, socket, threading, time
     from hil.telemetry import open_telemetry
-    s = socket.socket(); s.bind(("127.0.0.1", 0)); port = s.getsockname()[1]; s.close()
+    srv = socket.socket(); srv.bind(("127.0.0.1", 0)); srv.listen(16); port = srv.getsockname()[1]
+    held = []
+    threading.Thread(target=lambda: [held.append(srv.accept()) for _ in range(100)], daemon=True).start()
     N, CAP = 100_000, 50_000
-    def run(tel):
-        g = tel.group("plant", ["position/x", "velocity/x_dot", "valve/u_applied"])
-        worst, t0 = 0.0, time.perf_counter()
-        for rnd in range(3):
-            for i in range(N):
-                a = time.perf_counter()
-                g.append((rnd * N + i) * 1_250_000, (1.0, 2.0, 3.0))
-                d = time.perf_counter() - a
-                if d > worst: worst = d
-            time.sleep(1.2)   # let the flusher notice that the sink does not keep up
-        total = time.perf_counter() - t0 - 3 * 1.2
-        return total, worst, tel.stats()
-    null_total, _, _ = run(open_telemetry("plant", ["off"]))
-    tel = open_telemetry("plant", [f"connect={port}"], notify=lambda m: None,
-                         max_buffered_rows=CAP, flush_timeout=0.3, close_timeout=0.5)
-    total, worst, mid = run(tel)
+    tel = open_telemetry("plant", [f"connect={port}"], notify=lambda m: None, max_buffered_rows=CAP,
+                         flush_timeout=0.3, close_timeout=0.5)
+    g = tel.group("plant", ["position/x", "velocity/x_dot", "valve/u_applied"])
+    worst = 0.0
+    for rnd in range(3):
+        for i in range(N):
+            a = time.perf_counter()
+            g.append((rnd * N + i) * 1_250_000, (1.0, 2.0, 3.0))
+            worst = max(worst, time.perf_counter() - a)
+        time.sleep(1.2)
+    mid = tel.stats()
     a = time.perf_counter(); tel.close(timeout=3.0); close_s = time.perf_counter() - a
-    print(json.dumps({"null": null_total, "real": total, "worst": worst, "mid": mid,
-                      "end": tel.stats(), "close_s": close_s, "N": N, "CAP": CAP}), flush=True)
+    print(json.dumps({"mid": mid, "end": tel.stats(), "close_s": close_s, "N": N, "CAP": CAP}), flush=True)
     os._exit(0)
 """)
 
 
-def test_absent_viewer_never_blocks_the_loop():
-    r = subprocess.run([sys.executable, "-c", DEAD], cwd=REPO, env=child_env(), capture_output=True, text=True,
+def test_hung_viewer_is_dropped_and_counted_not_waited_for():
+    r = subprocess.run([sys.executable, "-c", HUNG], cwd=REPO, env=child_env(), capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout.strip().splitlines()[-1])
     n_total = 3 * res["N"]
-    # appends cost about the same as the null ones (generous: only a blocked loop fails)
-    assert res["real"] < 20 * res["null"] + 1.0, res
     mid, end = res["mid"], res["end"]
-    assert mid["rows_buffered"] <= res["CAP"]
+    assert mid["rows_buffered"] <= res["CAP"] and end["buffer_overflows"] == 0
     (sink,) = end["sinks"].values()
-    assert not sink["healthy"] and sink["last_error"]
+    assert not sink["healthy"] and "timed out" in sink["last_error"]
     assert sink["dropped_rows"] > 0
-    # every row is accounted for: sent (into Rerun's queue before the sink was found dead),
+    # every row is accounted for: sent (into Rerun's queue before the sink was found stuck),
     # dropped for the sink, or dropped from a full buffer
-    assert end["buffer_overflows"] == 0
     assert sink["sent_rows"] + sink["dropped_rows"] + end["rows_dropped"] == n_total == end["rows_appended"]
-    assert sink["sent_rows"] < n_total / 2, "Rerun's queue towards a dead sink stays bounded"
+    assert sink["sent_rows"] <= n_total / 2, "Rerun's queue towards a stuck sink stays bounded"
     assert res["close_s"] < 10
 
 
@@ -496,3 +539,36 @@ def test_spawn_children_connect_to_the_started_viewer(tmp_path):
         viewer.stop()
     check_two_nodes(rec, session.recording_id)
     check_blueprint(rec)
+
+
+KILLED = textwrap.dedent(r"""
+    import sys, time
+    from hil.telemetry import open_telemetry
+    tel = open_telemetry("plant", [sys.argv[1]], recording_id=sys.argv[2], send_blueprint=False)
+    g = tel.group("plant", ["position/x"])
+    k = 0
+    while True:
+        g.append(k * 1_250_000, (float(k),))
+        k += 1
+        if k == 400:
+            print("running", flush=True)
+        time.sleep(0.001)
+""")
+
+
+@pytest.mark.parametrize("use_cli", [True, False], ids=["cli-merge", "python-merge"])
+def test_killed_child_keeps_what_it_flushed(tmp_path, use_cli):
+    out = tmp_path / "killed.rrd"
+    with TelemetrySession.for_parent([f"save={out}"], notify=lambda m: None, merge_with_cli=use_cli) as session:
+        part = [a for a in session.child_args() if a.startswith("part=")][0]
+        p = subprocess.Popen([sys.executable, "-c", KILLED, part, session.recording_id], cwd=REPO, env=child_env(),
+                             stdout=subprocess.PIPE, text=True)
+        assert p.stdout.readline().strip() == "running"
+        time.sleep(0.5)  # a few flushes
+        p.kill()
+        p.wait()
+    rec = read_recording(out)
+    assert rec.recording_ids == [session.recording_id] and rec.has_blueprint
+    t, v = rec["/plant/position/x"]
+    assert len(t) >= 300
+    assert np.array_equal(t, np.arange(len(t)) * 1_250_000) and np.array_equal(v, np.arange(len(t), dtype=float))

@@ -87,6 +87,7 @@ from .sinks import (
     start_server,
     start_viewer,
     telemetry_options,
+    url_is_listening,
     viewer_argv,
 )
 
@@ -239,12 +240,15 @@ def _discard(row: object) -> None:
 class _Stream:
     label: str
     kind: str  # "grpc" | "file"
-    rec: rr.RecordingStream
+    rec: rr.RecordingStream | None  # None: a gRPC sink whose server was not listening yet
     healthy: bool = True
     sent_rows: int = 0
     dropped_rows: int = 0
     last_error: str | None = None
     path: Path | None = None
+    url: str | None = None
+    connect: Callable[[], rr.RecordingStream] | None = None
+    next_probe: float = 0.0
 
 
 @dataclass
@@ -413,10 +417,10 @@ class Telemetry:
         batches = [(g, rows) for g in groups if (rows := g._drain())]
         states = self._drain_states()
         wall_now = _time_ns()
-        live = [s for s in self._streams if s.healthy]
+        live = [s for s in self._streams if s.healthy and s.rec is not None]
         n_rows = sum(len(rows) for _, rows in batches)
         for s in self._streams:
-            if not s.healthy:
+            if not (s.healthy and s.rec is not None):
                 s.dropped_rows += n_rows
         if live:
             for g, rows in batches:
@@ -432,8 +436,14 @@ class Telemetry:
         self.max_cycle_s = max(self.max_cycle_s, time.perf_counter() - started)
 
     def _check(self, s: _Stream, flush_timeout: float | None) -> None:
+        if s.rec is None:
+            if flush_timeout is not None:
+                self._try_connect(s)
+            return
         if flush_timeout is None:  # final flush
             timeout = 60.0 if s.kind == "file" else self.close_timeout
+            if not s.healthy:
+                timeout = min(timeout, 0.5)
         else:
             timeout = flush_timeout if s.healthy else _RETRY_FLUSH_TIMEOUT_S
         try:
@@ -507,12 +517,34 @@ class Telemetry:
         columns = [(path, rr.Scalars.columns(scalars=by_signal[j])) for j, path in enumerate(g.entities)]
         return _Columns(index, columns, n)
 
-    def _send_styles(self, g: Group) -> None:
+    def _try_connect(self, s: _Stream) -> None:
+        """A gRPC sink whose server was not there: probe it about once a second, connect when it is.
+
+        (A ``GrpcSink`` to a port where nothing listens queues everything and makes the process
+        wait about 10 s at exit, so it is only created once the server answers.)
+        """
+        now = time.monotonic()
+        if now < s.next_probe or s.url is None or s.connect is None:
+            return
+        s.next_probe = now + 1.0
+        if not url_is_listening(s.url):
+            return
+        s.rec = s.connect()
+        s.healthy = True
+        s.last_error = None
+        with self._groups_lock:
+            groups = [g for g in self._groups if g._styled]
+        for g in groups:
+            self._send_styles(g, [s])
+        self._notify(f"telemetry: {s.label} is listening now; sending from here on")
+
+    def _send_styles(self, g: Group, streams: Sequence[_Stream] | None = None) -> None:
         for path in g.entities:
             name, colour = series_style(path)
             style = rr.SeriesLines(names=[name], colors=[colour]) if colour else rr.SeriesLines(names=[name])
-            for s in self._streams:
-                s.rec.log(path, style, static=True)
+            for s in streams if streams is not None else self._streams:
+                if s.rec is not None:
+                    s.rec.log(path, style, static=True)
 
     def _send_states(self, states: list[tuple], live: list[_Stream]) -> None:
         by_node: dict[str, list[tuple]] = {}
@@ -530,6 +562,8 @@ class Telemetry:
     def _shutdown_streams(self) -> None:
         # files first: a gRPC sink whose server is gone can take seconds to give up
         for s in sorted(self._streams, key=lambda s: s.kind != "file"):
+            if s.rec is None:
+                continue
             try:
                 s.rec.disconnect()
             except Exception as exc:
@@ -574,17 +608,38 @@ def _new_stream(app_id: str, recording_id: str) -> rr.RecordingStream:
 _part_counter = itertools.count(1)
 
 
+def _grpc_stream(app_id: str, recording_id: str, url: str, blueprint: Any) -> rr.RecordingStream:
+    rec = _new_stream(app_id, recording_id)
+    rec.set_sinks(rr.GrpcSink(url), default_blueprint=blueprint)
+    if blueprint is not None:
+        rec.send_recording_name(_recording_name())
+    return rec
+
+
 def _make_streams(node: str, specs: Sequence[SinkSpec], recording_id: str, app_id: str,
-                  send_blueprint: bool) -> list[_Stream]:
+                  send_blueprint: bool, notify: Notify) -> list[_Stream]:
     blueprint = default_blueprint() if send_blueprint else None
     streams: list[_Stream] = []
     try:
         for spec in specs:
-            rec = _new_stream(app_id, recording_id)
             if spec.kind == "connect":
-                rec.set_sinks(rr.GrpcSink(spec.url), default_blueprint=blueprint)
-                streams.append(_Stream(f"connect={spec.url}", "grpc", rec))
-            elif spec.kind == "save":
+                assert spec.url is not None
+                label = f"connect={spec.url}"
+
+                def connect(url: str = spec.url) -> rr.RecordingStream:
+                    return _grpc_stream(app_id, recording_id, url, blueprint)
+
+                if url_is_listening(spec.url):
+                    streams.append(_Stream(label, "grpc", connect(), url=spec.url, connect=connect))
+                else:
+                    notify(f"telemetry: nothing listens at {spec.url} (start a viewer with: rerun); "
+                           "its telemetry is dropped until one does")
+                    streams.append(_Stream(label, "grpc", None, healthy=False, url=spec.url, connect=connect,
+                                           last_error=f"nothing listens at {spec.url}",
+                                           next_probe=time.monotonic() + 1.0))
+                continue
+            rec = _new_stream(app_id, recording_id)
+            if spec.kind == "save":
                 assert spec.path is not None
                 rec.set_sinks(rr.FileSink(spec.path), default_blueprint=blueprint)
                 streams.append(_Stream(f"save={spec.path}", "file", rec, path=spec.path))
@@ -598,7 +653,8 @@ def _make_streams(node: str, specs: Sequence[SinkSpec], recording_id: str, app_i
                 raise HilError(f"internal: sink {spec} must be resolved by a TelemetrySession")
     except Exception:
         for s in streams:
-            s.rec.disconnect()
+            if s.rec is not None:
+                s.rec.disconnect()
         raise
     return streams
 
@@ -628,13 +684,13 @@ def open_telemetry(node: str, specs: Iterable[str | SinkSpec] | None, recording_
         tel._on_close.append(session.finish)
         return tel
     recording_id = recording_id or str(uuid.uuid4())
-    streams = _make_streams(node, parsed, recording_id, app_id, send_blueprint)
+    notify = notify or _stderr
+    streams = _make_streams(node, parsed, recording_id, app_id, send_blueprint, notify)
     if send_blueprint:
         for s in streams:
-            s.rec.send_recording_name(_recording_name())
+            if s.kind == "file" and s.rec is not None:
+                s.rec.send_recording_name(_recording_name())
     tel = Telemetry(node, streams, recording_id=recording_id, app_id=app_id, notify=notify, **options)
-    if notify is None:
-        notify = _stderr
     saved = [s.path for s in streams if s.label.startswith("save=")]
     if saved:
         tel._on_close.append(lambda: [notify(f"telemetry saved to {p}; open it with: rerun {p}") for p in saved])
@@ -746,7 +802,13 @@ class TelemetrySession:
             return
         # the parent's own streams carry the blueprint and the recording name
         blueprint = default_blueprint()
-        targets: list[tuple[str, Any]] = [(f"connect={u}", rr.GrpcSink(u)) for u in self.grpc_urls]
+        targets: list[tuple[str, Any]] = []
+        for u in self.grpc_urls:
+            if url_is_listening(u):
+                targets.append((f"connect={u}", rr.GrpcSink(u)))
+            else:  # the children connect once it listens; the blueprint cannot wait for it
+                self.notify(f"telemetry: nothing listens at {u} (start a viewer with: rerun); "
+                            "its telemetry is dropped until one does")
         if self.part_dir is not None:
             targets.append((f"part={self.part_dir}", rr.FileSink(self.part_dir / "_session.rrd")))
         name = _recording_name()

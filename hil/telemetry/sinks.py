@@ -294,6 +294,16 @@ def port_is_listening(port: int, host: str = LOCALHOST, timeout: float = 0.2) ->
         return False
 
 
+def url_is_listening(url: str, timeout: float = 0.2) -> bool:
+    """Whether something accepts TCP connections at the host and port of a ``rerun+http://`` URL."""
+    parsed = urllib.parse.urlsplit(url)
+    try:
+        port = parsed.port or (80 if parsed.scheme == "rerun+http" else 443)
+    except ValueError:
+        return False
+    return port_is_listening(port, parsed.hostname or LOCALHOST, timeout)
+
+
 def free_port(host: str = LOCALHOST) -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((host, 0))

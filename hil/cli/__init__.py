@@ -12,9 +12,9 @@ import sys
 
 from .. import __version__
 from ..errors import HilError
-from . import controller, demo, plant, simulate
+from . import controller, demo, plant, report, simulate
 
-SUBCOMMANDS = [simulate, demo, plant, controller]
+SUBCOMMANDS = [simulate, demo, plant, controller, report]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -9,6 +9,9 @@ from ..metrics import compute_metrics, format_table
 from ..plots import write_plots
 from ..scenario import load_scenario
 from ..simulate import run_in_process
+from ..errors import HilError
+from ..telemetry import add_telemetry_arguments, telemetry_from_args
+from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS, PLANT, PLANT_SIGNALS
 from .common import Progress, add_scenario_argument, numbered_path
 
 
@@ -25,12 +28,34 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--export", type=Path, metavar="RUN.csv",
                    help="write one row per control step (t, x, x_d, u, d_hat, d, ...)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write the paper's four panels as PNG")
+    add_telemetry_arguments(p)
     p.set_defaults(func=run)
+
+
+def _telemetry_hook(tel):
+    """An on_step callback logging the run under the same entities as the two HIL nodes."""
+    plant = tel.group(PLANT, PLANT_SIGNALS[:7])
+    controller = tel.group(CONTROLLER, CONTROLLER_SIGNALS[:6])
+
+    def on_step(k, row):
+        t, x, x_d, u, d_hat, d, u_hat, e, v, a, ps, pl = row
+        ns = round(t * 1e9)
+        plant.append(ns, (x, v, a, u, d, ps, pl))
+        controller.append(ns, (x_d, u, u_hat, d_hat, e, x - x_d))
+
+    return on_step
 
 
 def run(args: argparse.Namespace) -> int:
     scenarios = [load_scenario(ref) for ref in (args.scenario or ["paper-constant"])]
     modes = [not args.no_compensation] + ([False] if args.baseline and not args.no_compensation else [])
+    runs = len(scenarios) * len(modes)
+    # Telemetry only where asked for: one run, one recording (several would overwrite each other).
+    tel = None
+    if args.rerun and any(spec != "off" for spec in args.rerun):
+        if runs > 1:
+            raise HilError("--rerun records one run: give a single --scenario and no --baseline")
+        tel = telemetry_from_args("simulate", args)
     results = []
     for scenario in scenarios:
         records = []
@@ -38,12 +63,15 @@ def run(args: argparse.Namespace) -> int:
             label = scenario.name + ("" if compensation else " (no compensation)")
             progress = Progress(label, args.duration or scenario.spec.run.duration_s)
             try:
-                record = run_in_process(scenario, args.duration, compensation=compensation, progress=progress)
+                record = run_in_process(scenario, args.duration, compensation=compensation, progress=progress,
+                                        on_step=_telemetry_hook(tel) if tel is not None else None)
             finally:
                 progress.close()
+                if tel is not None:
+                    tel.close()
             records.append(record)
             results.append(compute_metrics(record, scenario.trajectory().period_s))
-        several = len(scenarios) * len(modes) > 1
+        several = runs > 1
         if args.export:
             for r in records:
                 path = r.write_csv(numbered_path(args.export, r.label, several))

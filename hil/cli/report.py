@@ -1,0 +1,35 @@
+"""``hil report``: the figures and the metrics table of a run, from its telemetry recording."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..metrics import compute_metrics, format_table
+from ..plots import write_plots
+from ..report import record_from_recording
+from ..scenario import load_scenario
+
+
+def add_subparser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "report", help="regenerate figures and metrics from a .rrd recording",
+        description="Read a Rerun recording of a run (hil demo, simulate, plant + controller) with Rerun's own "
+                    "reader and regenerate the paper's four panels and the metrics table.")
+    p.add_argument("recording", type=Path, metavar="PATH.rrd")
+    p.add_argument("--plots", type=Path, metavar="DIR", help="write the four panels as PNG")
+    p.add_argument("--export", type=Path, metavar="RUN.csv", help="write the run record as CSV")
+    p.add_argument("--scenario", default="paper-constant", metavar="NAME|PATH.toml",
+                   help="the scenario of the run, for the period of x_d (default paper-constant)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    period = load_scenario(args.scenario).trajectory().period_s
+    record = record_from_recording(args.recording)
+    if args.plots:
+        for path in write_plots([record], args.plots, name=args.recording.stem):
+            print(f"wrote {path}")
+    if args.export:
+        print(f"wrote {record.write_csv(args.export)}")
+    print(format_table([compute_metrics(record, period)]))
+    return 0

@@ -572,3 +572,18 @@ def test_killed_child_keeps_what_it_flushed(tmp_path, use_cli):
     t, v = rec["/plant/position/x"]
     assert len(t) >= 300
     assert np.array_equal(t, np.arange(len(t)) * 1_250_000) and np.array_equal(v, np.arange(len(t), dtype=float))
+
+
+def test_default_without_display_saves_under_runs_and_says_how_to_open(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    messages = []
+    tel = open_telemetry("plant", [], notify=messages.append)
+    tel.group("plant", ["position/x"]).append(5, (1.5,))
+    tel.close()
+    (path,) = (tmp_path / "runs").glob("*.rrd")
+    assert read_recording(path)["/plant/position/x"][1].tolist() == [1.5]
+    rel = path.relative_to(tmp_path)
+    assert any(f"no display: saving to {rel}" in m for m in messages)
+    assert any(f"open it with: rerun {rel}" in m for m in messages)

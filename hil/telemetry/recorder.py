@@ -82,7 +82,8 @@ from .sinks import (
     HelperProcess,
     SinkSpec,
     find_rerun_binary,
-    resolve_sink_specs,
+    default_sink_specs,
+    parse_sink_specs,
     serve_argv,
     start_server,
     start_viewer,
@@ -295,6 +296,7 @@ class Telemetry:
         self._stop = threading.Event()
         self._closed = False
         self._on_close: list[Callable[[], object]] = []
+        self.session: TelemetrySession | None = None  # set when this object owns a viewer/server
         self.cycles = 0
         self.max_cycle_s = 0.0
         self.errors: list[str] = []
@@ -671,7 +673,8 @@ def open_telemetry(node: str, specs: Iterable[str | SinkSpec] | None, recording_
     ``options`` go to :class:`Telemetry` (``period``, ``max_buffered_rows``, ``flush_timeout``,
     ``close_timeout``).
     """
-    parsed = resolve_sink_specs(specs)
+    notify = notify or _stderr
+    parsed = _resolve(specs, notify)
     if all(s.kind == "off" for s in parsed):
         return NullTelemetry()
     if any(s.kind in ("spawn", "serve") for s in parsed):
@@ -681,10 +684,11 @@ def open_telemetry(node: str, specs: Iterable[str | SinkSpec] | None, recording_
         except BaseException:
             session.finish()
             raise
-        tel._on_close.append(session.finish)
+        if isinstance(tel, Telemetry):
+            tel.session = session
+            tel._on_close.append(session.finish)
         return tel
     recording_id = recording_id or str(uuid.uuid4())
-    notify = notify or _stderr
     streams = _make_streams(node, parsed, recording_id, app_id, send_blueprint, notify)
     if send_blueprint:
         for s in streams:
@@ -693,8 +697,23 @@ def open_telemetry(node: str, specs: Iterable[str | SinkSpec] | None, recording_
     tel = Telemetry(node, streams, recording_id=recording_id, app_id=app_id, notify=notify, **options)
     saved = [s.path for s in streams if s.label.startswith("save=")]
     if saved:
-        tel._on_close.append(lambda: [notify(f"telemetry saved to {p}; open it with: rerun {p}") for p in saved])
+        def tell() -> None:
+            for p in saved:
+                notify(f"telemetry saved to {p}; open it with: rerun {p}")
+
+        tel._on_close.append(tell)
     return tel
+
+
+def _resolve(specs: Iterable[str | SinkSpec] | None, notify: Notify) -> list[SinkSpec]:
+    parsed = parse_sink_specs(specs)
+    if parsed:
+        return parsed
+    parsed = default_sink_specs()
+    what = ("a display exists: starting the Rerun viewer" if parsed[0].kind == "spawn"
+            else f"no display: saving to {parsed[0].path}")
+    notify(f"telemetry: {what} (choose with --rerun spawn|connect|serve|save=PATH.rrd|off)")
+    return parsed
 
 
 def telemetry_from_args(node: str, args: Any, **options: Any) -> Telemetry | NullTelemetry:
@@ -733,10 +752,10 @@ class TelemetrySession:
                  viewer_argv: Callable[[str, int], list[str]] = viewer_argv,
                  serve_argv: Callable[..., list[str]] = serve_argv, merge_with_cli: bool = True,
                  viewer_port: int = DEFAULT_GRPC_PORT) -> None:
-        self.specs = resolve_sink_specs(specs)
+        self.notify = notify or _stderr
+        self.specs = _resolve(specs, self.notify)
         self.recording_id = recording_id or str(uuid.uuid4())
         self.app_id = app_id
-        self.notify = notify or _stderr
         self.viewer_argv = viewer_argv
         self.serve_argv = serve_argv
         self.merge_with_cli = merge_with_cli

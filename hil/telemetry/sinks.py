@@ -367,20 +367,24 @@ class HelperProcess:
         raise HilError(f"{self.name} did not listen on {LOCALHOST}:{port} within {timeout:.0f} s:\n"
                        f"{self.log_tail()}")
 
-    def stop(self, timeout: float = 5.0) -> None:
+    def stop(self, timeout: float = 5.0, remove_log: bool = True) -> None:
         """SIGTERM the process group, SIGKILL it if it is still there after ``timeout``."""
-        if self.proc.poll() is not None:
-            return
-        for sig, wait in ((signal.SIGTERM, timeout), (signal.SIGKILL, timeout)):
-            try:
-                os.killpg(self.proc.pid, sig)
-            except ProcessLookupError:
+        try:
+            if self.proc.poll() is not None:
                 return
-            try:
-                self.proc.wait(wait)
-                return
-            except subprocess.TimeoutExpired:
-                continue
+            for sig in (signal.SIGTERM, signal.SIGKILL):
+                try:
+                    os.killpg(self.proc.pid, sig)
+                except ProcessLookupError:
+                    return
+                try:
+                    self.proc.wait(timeout)
+                    return
+                except subprocess.TimeoutExpired:
+                    continue
+        finally:
+            if remove_log and self.proc.poll() is not None:
+                self.log_path.unlink(missing_ok=True)
 
 
 def viewer_argv(binary: str, port: int) -> list[str]:

@@ -399,9 +399,9 @@ HUNG = textwrap.dedent(r"""
             a = time.perf_counter()
             g.append((rnd * N + i) * 1_250_000, (1.0, 2.0, 3.0))
             worst = max(worst, time.perf_counter() - a)
-        time.sleep(1.2)
+        time.sleep(0.8)
     mid = tel.stats()
-    a = time.perf_counter(); tel.close(timeout=3.0); close_s = time.perf_counter() - a
+    a = time.perf_counter(); tel.close(timeout=2.0); close_s = time.perf_counter() - a
     print(json.dumps({"mid": mid, "end": tel.stats(), "close_s": close_s, "N": N, "CAP": CAP}), flush=True)
     os._exit(0)
 """)
@@ -587,3 +587,23 @@ def test_default_without_display_saves_under_runs_and_says_how_to_open(tmp_path,
     rel = path.relative_to(tmp_path)
     assert any(f"no display: saving to {rel}" in m for m in messages)
     assert any(f"open it with: rerun {rel}" in m for m in messages)
+
+
+@pytest.mark.skipif(find_rerun_binary() is None, reason="needs the rerun CLI")
+def test_connect_two_children_to_a_running_viewer(tmp_path):
+    """A viewer the user started (stood in for by a gRPC server that saves what it receives)."""
+    received = tmp_path / "viewer.rrd"
+    port = free_port()
+    viewer = HelperProcess([find_rerun_binary(), "--serve-grpc", "--port", str(port), "--bind", "127.0.0.1",
+                            "--save", str(received)], "running-viewer")
+    try:
+        viewer.wait_listening(port)
+        with TelemetrySession.for_parent([f"connect={port}"], notify=lambda m: None) as session:
+            assert session.viewer_process is None and not session.servers
+            run_children(session)
+        assert viewer.alive(), "a viewer the session did not start is left alone"
+        rec = _wait_for(received, ALL_ENTITIES)
+    finally:
+        viewer.stop()
+    check_two_nodes(rec, session.recording_id)
+    check_blueprint(rec)

@@ -285,7 +285,7 @@ def test_wall_time(tmp_path):
     exact = tel.group("controller", ["command/u"], wall_clock=True)
     before = time.time_ns()
     stamps = []
-    for k in range(20):
+    for k in range(200):
         est.append(k * 2_500_000, (0.0,))
         stamps.append(time.time_ns())
         exact.append(k * 2_500_000, (0.0,))
@@ -297,6 +297,8 @@ def test_wall_time(tmp_path):
     assert (w >= np.array(stamps)).all() and (w <= after).all()
     w = rec.wall_ns["/plant/position/x"]
     assert (np.diff(w) >= 0).all() and w[0] >= before - 10**9 and w[-1] <= after
+    # the estimate of a paced loop is within a flusher period or so of the clock read per row
+    assert np.abs(w - rec.wall_ns["/controller/command/u"]).max() < 0.3e9
 
 
 def test_group_rules(tmp_path):

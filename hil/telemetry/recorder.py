@@ -4,19 +4,22 @@ Hot path
 --------
 A node asks its :class:`Telemetry` for a :class:`Group` of signals once, before its loop, and
 then calls ``grp.append(sim_time_ns, values)`` every step. ``append`` does one ``deque.append`` of
-``(seq, sim_time_ns, wall_time_ns, values)``: no Rerun call and no lock. The deque is bounded
-(``max_buffered_rows`` per group); when it is full the oldest rows are dropped, and the sequence
-numbers make every dropped row counted.
+``(sim_time_ns, values)``: no Rerun call, no lock, no clock read. The flusher takes rows out with
+``popleft`` and keeps at most ``max_buffered_rows`` per group and drain, dropping (and counting)
+the oldest; a hard bound of four times that on the deque keeps memory finite even if the flusher
+were stalled.
 
 A daemon thread wakes every ``period`` seconds (0.15 s by default), drains the deques, converts
-each group's rows to numpy and sends one ``RecordingStream.send_columns`` per entity, with two
-timelines: ``sim_time`` (a ``timedelta64[ns]`` duration, exact to the nanosecond) and
-``wall_time`` (a ``datetime64[ns]`` timestamp). Each sink has its own ``RecordingStream`` (same
-application and recording id), so a slow viewer cannot hold back a file. After every batch the
-thread flushes each stream with a timeout; a stream whose flush times out is marked unhealthy and
-the following batches for it are dropped (and counted) until a flush succeeds again, so neither
-this process nor Rerun's own queue grows without bound when a viewer is absent or slow. The loop
-thread never waits on Rerun.
+each group's rows to numpy (in slices of 2048 rows, releasing the GIL between entities) and sends
+one ``RecordingStream.send_columns`` per entity, with two timelines: ``sim_time`` (a
+``timedelta64[ns]`` duration, exact to the nanosecond) and ``wall_time`` (a ``datetime64[ns]``
+timestamp, estimated at the drain or read per row with ``group(..., wall_clock=True)``). Each
+sink has its own ``RecordingStream`` (same application and recording id), so a slow viewer cannot
+hold back a file. After every batch the thread flushes each stream with a timeout; a stream whose
+flush times out is marked unhealthy and the following batches for it are dropped (and counted)
+until a flush succeeds again, so neither this process nor Rerun's own queue grows without bound
+when a viewer is slow or hung. A ``connect`` sink whose server is not listening is only probed
+(about once a second) and connected when it answers. The loop thread never waits on Rerun.
 
 One recording from several processes
 ------------------------------------
@@ -171,13 +174,14 @@ class Group:
     flusher were stalled; rows lost to it are not counted individually (``buffer_overflows``
     says it happened).
 
-    ``wall_time`` of each row is estimated by the flusher (drain time minus the row's sim-time
-    distance to the newest row, kept monotonic), which is right for loops paced to real time.
+    ``wall_time`` of each row is estimated by the flusher as its sim time plus the smallest
+    wall-minus-sim offset seen at a drain (kept monotonic and never later than the drain), which
+    is close for loops paced to real time and only indicative for faster-than-real-time runs.
     With ``wall_clock=True`` each append also reads ``time.time_ns()`` (about 0.1 to 1 µs more).
     """
 
     __slots__ = ("node", "signals", "entities", "wall_clock", "_dq", "_push", "_max_rows", "_styled",
-                 "_taken", "_last_wall", "dropped_rows", "bad_rows", "buffer_overflows")
+                 "_taken", "_last_wall", "_offset", "dropped_rows", "bad_rows", "buffer_overflows")
 
     def __init__(self, node: str, signals: Sequence[str], max_rows: int, wall_clock: bool = False) -> None:
         self.node = node
@@ -190,6 +194,7 @@ class Group:
         self._styled = False
         self._taken = 0  # rows the flusher took out of the deque
         self._last_wall = 0
+        self._offset = 2**62
         self.dropped_rows = 0  # dropped because more than max_rows waited
         self.bad_rows = 0  # rows whose values did not have one float per signal
         self.buffer_overflows = 0  # drains that found the hard bound reached
@@ -480,8 +485,11 @@ class Telemetry:
             t_ns = np.array([int(r[0]) for r in rows], dtype=np.int64)
         if g.wall_clock:
             w_ns = np.fromiter(map(_WALL_NS, rows), np.int64, n)
-        else:  # estimate: the newest row was appended about now, the others sim-time earlier
-            w_ns = wall_now - (t_ns[-1] - t_ns)
+        else:
+            # estimate for loops paced to real time: wall = sim time + offset, the offset being the
+            # smallest lag seen between the newest row's sim time and the drain; never after now
+            g._offset = min(g._offset, wall_now - int(t_ns[-1]))
+            w_ns = np.minimum(t_ns + g._offset, wall_now)
         w_ns = np.maximum.accumulate(np.maximum(w_ns, g._last_wall))
         g._last_wall = int(w_ns[-1])
         for lo in range(0, n, _SLICE_ROWS):

@@ -327,6 +327,10 @@ class Telemetry:
             if clash or len(set(grp.entities)) != len(grp.entities):
                 raise HilError(f"telemetry entity logged by two groups: {', '.join(sorted(clash)) or signals}")
             self._entities.update(grp.entities)
+        # series names and colours (static), here in the caller's setup rather than in the flusher
+        self._send_styles(grp)
+        grp._styled = True
+        with self._groups_lock:
             self._groups.append(grp)
         return grp
 
@@ -417,10 +421,6 @@ class Telemetry:
         started = time.perf_counter()
         with self._groups_lock:
             groups = list(self._groups)
-        for g in groups:
-            if not g._styled:
-                g._styled = True
-                self._send_styles(g)
         batches = [(g, rows) for g in groups if (rows := g._drain())]
         states = self._drain_states()
         wall_now = _time_ns()

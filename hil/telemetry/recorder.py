@@ -800,6 +800,8 @@ class TelemetrySession:
                     self.notify(f"telemetry: using the Rerun viewer already listening at {url}")
                 else:
                     self.viewer_process = proc
+                    self.notify(f"telemetry: started the Rerun viewer at {url} (pid {proc.pid}); "
+                                "it stays open after the run")
                 urls.append(url)
             elif spec.kind == "serve":
                 url, web, proc = start_server(argv_factory=self.serve_argv)

@@ -609,3 +609,15 @@ def test_connect_two_children_to_a_running_viewer(tmp_path):
         viewer.stop()
     check_two_nodes(rec, session.recording_id)
     check_blueprint(rec)
+
+
+def test_relative_save_path_and_children_elsewhere(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "elsewhere").mkdir()
+    with TelemetrySession.for_parent(["save=rel/run.rrd"], notify=lambda m: None) as session:
+        assert session.part_dir.is_absolute()
+        procs = [subprocess.Popen([sys.executable, "-c", CHILD, node, "--rows", "50", *session.child_args()],
+                                  cwd=tmp_path / "elsewhere", env=child_env()) for node in ("plant", "controller")]
+        for p in procs:
+            assert p.wait(60) == 0
+    check_two_nodes(read_recording(tmp_path / "rel" / "run.rrd"), session.recording_id, rows=50)

@@ -818,7 +818,8 @@ class TelemetrySession:
         self.grpc_urls = list(dict.fromkeys(urls))
         if self.save_paths:
             first = self.save_paths[0]
-            self.part_dir = first.parent / f".{first.stem}.parts-{self.recording_id[:8]}"
+            # absolute: a child may run in another working directory
+            self.part_dir = (first.parent / f".{first.stem}.parts-{self.recording_id[:8]}").resolve()
             try:
                 self.part_dir.mkdir(parents=True, exist_ok=True)
             except OSError as exc:

@@ -213,6 +213,9 @@ def run_demo(opts: DemoOptions) -> DemoResult:
     own_dir = opts.run_dir is None
     run_dir = Path(tempfile.mkdtemp(prefix="hil-demo-")) if own_dir else opts.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
+    for kind in NODES:  # a report left by an earlier run must not pass for this run's
+        for suffix in (".json", ".npz"):
+            (run_dir / f"{kind}{suffix}").unlink(missing_ok=True)
     procs: dict[str, subprocess.Popen] = {}
     logger = None
     failures: list[str] = []
@@ -221,9 +224,17 @@ def run_demo(opts: DemoOptions) -> DemoResult:
     try:
         if opts.can_log is not None:
             logger = _CanLogger(bus, opts.can_log, opts.allow_network)
-        for kind in NODES:
-            procs[kind] = subprocess.Popen(_node_command(kind, opts, run_dir), stdin=subprocess.PIPE,
-                                           stdout=subprocess.PIPE, text=True, bufsize=1)
+        # The nodes start with SIGINT and SIGTERM blocked and unblock them once their handlers are
+        # in place: a Ctrl-C while they are still importing stops them cleanly, without a
+        # KeyboardInterrupt traceback (a signal that came meanwhile is delivered then). The block
+        # covers only the spawn in this thread; a Ctrl-C meanwhile is delivered right after it.
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, (signal.SIGINT, signal.SIGTERM))
+        try:
+            for kind in NODES:
+                procs[kind] = subprocess.Popen(_node_command(kind, opts, run_dir), stdin=subprocess.PIPE,
+                                               stdout=subprocess.PIPE, text=True, bufsize=1)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         failed = _wait_ready(procs, READY_TIMEOUT_S)
         for kind, p in procs.items():
             threading.Thread(target=_forward, args=(kind, p.stdout), daemon=True).start()

@@ -29,6 +29,9 @@ def add_subparser(subparsers) -> None:
                    help="record every frame on the bus; format from the extension (.blf, .asc, .log, .csv)")
     p.add_argument("--realtime-priority", action="store_true", help="try SCHED_FIFO in both nodes (when permitted)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write the paper's four panels as PNG")
+    p.add_argument("--report-dir", type=Path, metavar="DIR",
+                   help="keep both nodes' reports and records here (plant.json, controller.json, plant.npz, "
+                        "controller.npz); by default they go to a temporary directory that is removed")
     add_telemetry_arguments(p)
     p.set_defaults(func=run)
 
@@ -105,7 +108,8 @@ def run(args) -> int:
         opts = DemoOptions(scenario=scenario, scenario_ref=args.scenario, duration_s=duration, bus=bus,
                            allow_network=args.allow_network, lockstep=args.lockstep,
                            compensation=not args.no_compensation, realtime_priority=args.realtime_priority,
-                           can_log=args.can_log, telemetry_args=session.child_args())
+                           can_log=args.can_log, telemetry_args=session.child_args(),
+                           run_dir=args.report_dir)
         res = run_demo(opts)
     print(format_summary(res, opts))
     if res.record is not None and len(res.record):

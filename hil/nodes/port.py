@@ -124,15 +124,35 @@ class RateMeter:
         return fps, load
 
 
-class StopRequested(Exception):
-    """SIGTERM or SIGINT: leave the loop, report, exit."""
+class StopRequested(BaseException):
+    """SIGTERM or SIGINT: leave the loop, report, exit.
+
+    A BaseException, like KeyboardInterrupt: the codec and the port catch every Exception so that
+    a bad frame never breaks the loop, and they must not swallow a stop request as well.
+    """
+
+
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
 
 def install_stop_handlers() -> None:
-    """Turn SIGTERM and SIGINT into StopRequested so a node always writes its report."""
+    """Turn SIGTERM and SIGINT into StopRequested so a node always writes its report.
+
+    Only the first signal stops the node; later ones are ignored, so that the stop that usually
+    follows (the terminal's SIGINT, then the SIGTERM of ``hil demo``) cannot interrupt the report
+    being written. ``hil demo`` starts its nodes with these signals blocked (no KeyboardInterrupt
+    traceback while a node is still importing): they are unblocked here, and one that arrived
+    meanwhile is delivered now, as StopRequested.
+    """
+
+    def ignore(signum, frame):
+        pass  # not SIG_IGN: CPython turns a signal already pending then into an OSError
 
     def handler(signum, frame):
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, ignore)
         raise StopRequested(signal.Signals(signum).name)
 
-    signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, handler)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)

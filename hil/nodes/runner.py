@@ -64,11 +64,16 @@ def _write(path: Path | None, write) -> None:
 
 def run_node(kind: str, args, make_node, telemetry) -> int:
     """Run one node process; ``make_node(port)`` builds it. Returns the exit status."""
-    install_stop_handlers()
-    if args.parent_pid:
-        _watch_parent(args.parent_pid)
-    bus = open_bus(args.bus_config, allow_network=args.allow_network)
-    codec = Codec(kind.capitalize())
+    try:
+        install_stop_handlers()
+        if args.parent_pid:
+            _watch_parent(args.parent_pid)
+        bus = open_bus(args.bus_config, allow_network=args.allow_network)
+        codec = Codec(kind.capitalize())
+    except StopRequested as exc:  # before there is a node: nothing to report
+        telemetry.close()
+        print(f"{kind}: stopped by {exc} before the run began", file=sys.stderr)
+        return 130
     port = BusPort(bus, codec)
     status, error = 0, None
     node = None

@@ -16,7 +16,11 @@ counter, for the command of that step before it integrates. Deterministic; a mis
 NodeFailure after ``reply_timeout_s``.
 
 Watchdog: no valid command for ``watchdog_periods`` control periods drives the valve to 0 V and the
-node to FailSafe with CommandTimeoutFault set; a valid command brings it back to Running.
+node to FailSafe with CommandTimeoutFault set; a valid command brings it back to Running. A host
+stall alone never trips it: at least half of that silence must be steps the plant ran (the whole host
+stalls, so the controller could not answer during the skipped steps either; the voltage is held
+through them). Without stalls it trips exactly ``watchdog_periods`` control periods after the last
+command.
 """
 
 from __future__ import annotations
@@ -81,6 +85,7 @@ class PlantNode:
         self.u_applied = 0.0
         self.last_command_step: int | None = None
         self.last_command_wall: float | None = None
+        self.stalled_since_command = 0  # skipped (host stall) steps since the last command
         self.fresh = False
         self.sent_at = [0.0] * 16  # send time of the sensor frame with each alive counter
         self.sent_step = [-1] * 16
@@ -110,6 +115,7 @@ class PlantNode:
             self.u_command = sig["ValveVoltage"]
             self.last_command_step = step
             self.last_command_wall = now
+            self.stalled_since_command = 0
             self.fresh = True
             if self.sent_step[echo] >= 0:
                 self._latency_last = now - self.sent_at[echo]
@@ -165,12 +171,14 @@ class PlantNode:
             self.u_applied = 0.0  # booting: valve closed until the first command
             return
         silent_steps = step - self.last_command_step
-        if silent_steps >= self.cfg.watchdog_periods * self.ratio:
+        window = self.cfg.watchdog_periods * self.ratio
+        if silent_steps >= window and silent_steps - self.stalled_since_command >= max(1, window // 2):
             if self.state != FAILSAFE:
                 self.watchdog_trips.append({
                     "t": t,
                     "since_last_command_sim_ms": 1e3 * silent_steps * self.h,
                     "since_last_command_wall_ms": 1e3 * (now - self.last_command_wall),
+                    "stalled_ms": 1e3 * self.stalled_since_command * self.h,  # of that silence: host stalls
                 })
                 LOG.warning("plant: no valid command for %.1f ms: valve driven to 0 V (fail-safe)",
                             1e3 * silent_steps * self.h)
@@ -251,6 +259,7 @@ class PlantNode:
                     if step % ratio == 0:
                         self.deadline_misses += 1
                         self.misses_in_stalls += 1
+                    self.stalled_since_command += 1
                     self._watchdog(step, step * self.h, clock())
                     self._integrate(step, False)
                     step += 1

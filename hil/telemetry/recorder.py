@@ -611,8 +611,11 @@ def _warm_up() -> None:
 
 
 def _new_stream(app_id: str, recording_id: str) -> rr.RecordingStream:
+    # The flusher sends whole chunks and flushes after each batch, so Rerun's own batcher need
+    # not wake up often (its default tick is a few ms: a hundred wake-ups a second per stream).
     return rr.RecordingStream(app_id, recording_id=recording_id, make_default=False,
-                              make_thread_default=False, default_enabled=True)
+                              make_thread_default=False, default_enabled=True,
+                              batcher_config=rr.ChunkBatcherConfig(flush_tick=1.0))
 
 
 _part_counter = itertools.count(1)

@@ -32,12 +32,13 @@ from hil.scenario import load_scenario  # noqa: E402
 HERE = Path(__file__).resolve().parent
 
 
-def demo(duration: float, lockstep: bool, fifo: bool) -> dict:
+def demo(duration: float, lockstep: bool, fifo: bool, telemetry: bool = False) -> dict:
     scenario = load_scenario("paper-constant")
     with tempfile.TemporaryDirectory() as d:
+        tel = ["--rerun", f"save={d}/run.rrd"] if telemetry else ["--rerun", "off"]
         opts = DemoOptions(scenario=scenario, scenario_ref="paper-constant", duration_s=duration,
                            bus=parse_bus_spec(None), lockstep=lockstep, realtime_priority=fifo,
-                           telemetry_args=["--rerun", "off"], run_dir=Path(d))
+                           telemetry_args=tel, run_dir=Path(d))
         res = run_demo(opts)
     if not res.ok:
         raise SystemExit(f"demo failed: {res.failures}")
@@ -108,8 +109,13 @@ def main() -> None:
     ap.add_argument("--lockstep-s", type=float, default=60.0)
     ap.add_argument("--rtt-n", type=int, default=4000)
     ap.add_argument("--fifo", action="store_true", help="SCHED_FIFO in both nodes (real-time run)")
+    ap.add_argument("--telemetry", action="store_true",
+                    help="instead: telemetry off against save=file, side by side (lockstep loop time, real-time misses)")
     args = ap.parse_args()
     result = {}
+    if args.telemetry:
+        telemetry_overhead(args)
+        return
 
     rep = demo(args.realtime_s, False, args.fifo)
     p, c = rep["plant"], rep["controller"]
@@ -141,6 +147,27 @@ def main() -> None:
     result["lockstep"] = {"realtime_factor": factor, "us_per_step": per_step * 1e6,
                           "raw_rtt_poll_p50_us": raw_poll["p50_us"], "raw_rtt_block_p50_us": raw_block["p50_us"]}
     print(json.dumps(result))
+
+
+def telemetry_overhead(args) -> None:
+    """Added loop time and deadline misses with telemetry on (save to a file) against off."""
+    loops = {False: [], True: []}
+    for _ in range(3):  # interleaved, so drifts of the machine's load hit both alike
+        for tel in (False, True):
+            p = demo(args.lockstep_s, True, False, tel)["plant"]
+            loops[tel].append(p["loop_wall_s"] / p["control_periods"])
+    off, on = sorted(loops[False])[1], sorted(loops[True])[1]
+    print(f"lockstep {args.lockstep_s:g} s, per control step (median of 3): telemetry off {off * 1e6:.1f} us, "
+          f"on {on * 1e6:.1f} us -> +{100 * (on / off - 1):.1f} %")
+    misses = {}
+    for tel in (False, True):
+        p = demo(args.realtime_s, False, args.fifo, tel)["plant"]
+        misses[tel] = (p["deadline_misses"], p["deadline_misses_in_stalls"], p["latency_s"]["p99"])
+        print(f"real time {args.realtime_s:g} s, telemetry {'on ' if tel else 'off'}: deadline misses "
+              f"{misses[tel][0]} ({misses[tel][1]} in host stalls), latency p99 {us(misses[tel][2])}")
+    print(json.dumps({"lockstep_step_off_us": off * 1e6, "lockstep_step_on_us": on * 1e6,
+                      "added_percent": 100 * (on / off - 1), "realtime_misses_off": misses[False][0],
+                      "realtime_misses_on": misses[True][0]}))
 
 
 if __name__ == "__main__":

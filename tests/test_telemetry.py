@@ -7,7 +7,6 @@ os.environ["CI"] = "1"  # Rerun analytics off, in this process and in every chil
 
 import argparse
 import json
-import signal
 import subprocess
 import sys
 import textwrap
@@ -31,10 +30,10 @@ from hil.telemetry import (
     open_telemetry,
     parse_sink_specs,
     read_recording,
+    sinks,
     telemetry_options,
 )
 from hil.telemetry import blueprint as bp
-from hil.telemetry import sinks
 from hil.telemetry.sinks import HelperProcess, find_rerun_binary, free_port, grpc_url
 
 REPO = Path(__file__).resolve().parents[1]
@@ -217,7 +216,7 @@ def test_single_process_save_round_trip_is_exact(tmp_path):
     times = [0, 1, 1_234_567_891, 2_500_000_000, 999, 10**15 + 3]  # not in order on purpose
     rows = [(0.1, -1.1, 7e6), (1e-300, 0.0, -0.0), (np.pi, np.e, 1e300), (-5.5, 0.9, 1.0), (2.0, 3.0, 4.0),
             (1 / 3, 2 / 3, 6.02214076e23)]
-    for t, row in zip(times, rows):
+    for t, row in zip(times, rows, strict=True):
         fast.append(t, row)
     for k in range(5):
         slow.append(k * 2_500_000, (float(k),))

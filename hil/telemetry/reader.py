@@ -123,7 +123,7 @@ def read_recording(path: str | Path, *, recording_id: str | None = None) -> Reco
             acc.w.append(w_k)
             acc.v.append(values)
         if _TEXT in names:
-            for ti, wi, item in zip(t.tolist(), w.tolist(), rb.column(_TEXT).to_pylist()):
+            for ti, wi, item in zip(t.tolist(), w.tolist(), rb.column(_TEXT).to_pylist(), strict=True):
                 if item:
                     texts.setdefault(ent, []).append((ti, wi, item[0]))
 

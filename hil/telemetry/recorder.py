@@ -70,8 +70,8 @@ import warnings
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from operator import itemgetter
 from datetime import datetime
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -84,8 +84,8 @@ from .sinks import (
     DEFAULT_GRPC_PORT,
     HelperProcess,
     SinkSpec,
-    find_rerun_binary,
     default_sink_specs,
+    find_rerun_binary,
     parse_sink_specs,
     serve_argv,
     start_server,
@@ -519,7 +519,7 @@ class Telemetry:
             g.bad_rows += int(n - ok.sum())
             if not ok.any():
                 return None
-            vals = np.array([v for v, good in zip(values, ok) if good], dtype=np.float64).reshape(-1, k)
+            vals = np.array([v for v, good in zip(values, ok, strict=True) if good], dtype=np.float64).reshape(-1, k)
             t_ns, w_ns, n = t_ns[ok], w_ns[ok], int(ok.sum())
         index = [rr.TimeColumn(SIM_TIMELINE, duration=t_ns.view("timedelta64[ns]")),
                  rr.TimeColumn(WALL_TIMELINE, timestamp=w_ns.view("datetime64[ns]"))]

@@ -156,7 +156,7 @@ def _parse_url(value: str) -> str:
             "(scheme rerun://, rerun+http:// or rerun+https://) or a port number"
         )
     try:
-        parsed.port
+        _ = parsed.port
     except ValueError:
         raise HilError(f"--rerun connect: bad port in {value!r}") from None
     if parsed.path in ("", "/"):

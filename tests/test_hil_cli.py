@@ -1,0 +1,122 @@
+"""``hil demo`` and the nodes from a user's seat: Ctrl-C, a killed parent, clear failures."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import pytest
+
+from helpers_hil import (
+    RERUN_OFF,
+    bus_args,
+    bus_config,
+    child_pids,
+    fresh_port,
+    kill_group,
+    next_frame,
+    open_bus,
+    pid_alive,
+    run_hil,
+    start_hil,
+)
+from hil.bus.codec import Codec
+
+pytestmark = pytest.mark.bus
+
+VC, PS = Codec("Plant").frame_id("ValveCommand"), Codec("Plant").frame_id("PlantSensors")
+
+
+def _start_running_demo(tmp_path, extra=()):
+    """A 60 s real-time demo, in its own session; returns (process, {pid: args} of its nodes) once
+    both nodes are running (their frames are on the bus)."""
+    port = fresh_port()
+    bus = open_bus(bus_config(port))
+    out, err = open(tmp_path / "demo.out", "w"), open(tmp_path / "demo.err", "w")
+    demo = start_hil(["demo", "--duration", 60, *bus_args(port), *RERUN_OFF, *extra], out, err)
+    out.close()
+    err.close()
+    try:
+        seen: list = []
+        next_frame(bus, PS, seen, timeout=60)
+        next_frame(bus, VC, seen, timeout=10)
+        nodes = {pid: args for pid, args in child_pids(demo.pid).items()
+                 if " hil plant " in args or " hil controller " in args}
+        assert len(nodes) == 2, nodes
+    except BaseException:
+        kill_group(demo)
+        raise
+    finally:
+        bus.shutdown()
+    return demo, nodes
+
+
+def _wait_gone(pids, timeout):
+    deadline = time.monotonic() + timeout
+    while any(pid_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return [p for p in pids if pid_alive(p)]
+
+
+def test_ctrl_c_stops_demo_and_both_nodes(tmp_path):
+    demo, nodes = _start_running_demo(tmp_path)
+    try:
+        t0 = time.monotonic()
+        os.killpg(demo.pid, signal.SIGINT)  # as the terminal does: the whole foreground group
+        status = demo.wait(30)
+        took = time.monotonic() - t0
+        left = _wait_gone(nodes, 10)
+    finally:
+        kill_group(demo)
+    stdout, stderr = (tmp_path / "demo.out").read_text(), (tmp_path / "demo.err").read_text()
+    print(f"demo exited with {status} {took:.2f} s after SIGINT; stderr:\n{stderr}")
+    assert status in (130, 1), stdout + stderr
+    assert "interrupted" in stderr.splitlines()[-1]
+    assert "Traceback" not in stderr and "Exception ignored" not in stderr, stderr
+    assert "error: StopRequested" not in stderr
+    assert left == [], {p: nodes[p] for p in left}
+
+
+def test_killed_demo_parent_leaves_no_orphan(tmp_path):
+    demo, nodes = _start_running_demo(tmp_path)
+    try:
+        t0 = time.monotonic()
+        os.kill(demo.pid, signal.SIGKILL)
+        demo.wait(10)
+        left = _wait_gone(nodes, 10)
+        took = time.monotonic() - t0
+    finally:
+        for pid in nodes:
+            if pid_alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        kill_group(demo)
+    print(f"nodes gone {took:.2f} s after the parent was killed; stderr:\n{(tmp_path / 'demo.err').read_text()}")
+    assert left == [], {p: nodes[p] for p in left}
+
+
+def test_lockstep_plant_alone_fails_clearly():
+    run = run_hil(["plant", "--lockstep", "--reply-timeout", 0.4, "--duration", 1, *bus_args(fresh_port()),
+                   *RERUN_OFF], timeout=60)
+    print(run)
+    assert run.returncode == 1
+    assert run.stderr.startswith("error: ")
+    assert "no command" in run.stderr and "not answering" in run.stderr
+    assert "Traceback" not in run.stderr
+
+
+@pytest.mark.parametrize("spec, expected", [
+    ("virtual", "does not cross processes"),
+    ("udp_multicast:ff15::1", "would reach the network"),
+    ("nosuchiface", "valid interfaces: "),
+])
+def test_demo_refuses_bad_buses(spec, expected):
+    run = run_hil(["demo", "--bus", spec, "--duration", 1, *RERUN_OFF], timeout=60)
+    print(run)
+    assert run.returncode == 1
+    assert run.stderr.startswith("error: ") and expected in run.stderr
+    assert "Traceback" not in run.stderr
+    if spec == "nosuchiface":
+        assert "udp_multicast" in run.stderr and "socketcan" in run.stderr and "virtual" in run.stderr
+    if spec.startswith("udp_multicast"):
+        assert "--allow-network" in run.stderr

@@ -1,0 +1,130 @@
+"""Node faults over the bus: one node SIGKILLed mid-run, the other goes fail-safe and finishes.
+
+Both nodes are started by hand, like ``hil demo`` does (same fresh port, ``--sync-stdin``, one
+start time), in real time.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from helpers_hil import fresh_port, sleep_until, start_pair
+
+pytestmark = pytest.mark.bus
+
+DURATION_S = 4.0
+KILL_AT_S = 2.0
+PLANT_DT = 1.25e-3
+#: SCHED_FIFO for both nodes: the faults tested are the kill and the stall, not a neighbour taking
+#: the CPU from a node for 10 ms (which would trip the watchdog or go fail-safe as well)
+RT = ["--realtime-priority"]
+CONTROL_DT = 2.5e-3
+
+
+def test_controller_killed_plant_watchdog_closes_valve(tmp_path):
+    ctrl, plant, epoch = start_pair(fresh_port(), DURATION_S, tmp_path, RT, RT)
+    try:
+        sleep_until(epoch + KILL_AT_S)
+        os.kill(ctrl.pid, signal.SIGKILL)
+        assert ctrl.wait(10) == -signal.SIGKILL
+        status = plant.wait(60)
+        assert status == 0, plant.stderr()
+    finally:
+        ctrl.kill()
+        plant.kill()
+
+    rep = plant.report()
+    print("plant report:", {k: v for k, v in rep.items() if k != "bus"})
+    assert rep["exit_status"] == 0 and rep["error"] is None
+    assert rep["steps"] == round(DURATION_S / PLANT_DT), "the plant did not run to its end"
+    trips = rep["watchdog_trips"]
+    assert len(trips) == 1, trips
+    trip = trips[0]
+    assert trip["since_last_command_sim_ms"] <= 10.0 + 1e-9, trip
+    assert KILL_AT_S - 0.5 < trip["t"] < KILL_AT_S + 0.5, trip
+    states = [s for _, s in rep["state_changes"]]
+    assert states[-1] == "Stopped" and states[-2] == "FailSafe", rep["state_changes"]
+    assert rep["watchdog_recoveries"] == 0
+
+    rec = plant.record()
+    t, u, fresh = rec["t"], rec["u"], rec["fresh_command"]
+    assert len(t) == rep["steps"]
+    last = int(np.flatnonzero(fresh > 0)[-1])
+    t_last = t[last]
+    after = t >= t_last + 10e-3 - 1e-9
+    print(f"last fresh command at t = {t_last:.4f} s, trip at t = {trip['t']:.4f} s, "
+          f"{after.sum()} steps with the valve closed")
+    assert after.sum() > 0.25 * len(t)  # the plant ran on for most of the remaining time
+    assert np.all(u[after] == 0.0), u[after][u[after] != 0.0][:10]
+    assert trip["t"] <= t_last + 10e-3 + 1e-9
+    # before the kill the valve was driven
+    assert np.any(u[t < t_last] != 0.0)
+
+
+def test_plant_killed_controller_goes_failsafe(tmp_path):
+    ctrl, plant, epoch = start_pair(fresh_port(), DURATION_S, tmp_path, RT, RT)
+    try:
+        sleep_until(epoch + KILL_AT_S)
+        os.kill(plant.pid, signal.SIGKILL)
+        assert plant.wait(10) == -signal.SIGKILL
+        status = ctrl.wait(60)
+        assert status == 0, ctrl.stderr()
+    finally:
+        ctrl.kill()
+        plant.kill()
+
+    rep = ctrl.report()
+    print("controller report:", {k: v for k, v in rep.items() if k != "bus"})
+    assert rep["exit_status"] == 0 and rep["error"] is None
+    assert rep["steps"] == round(DURATION_S / CONTROL_DT), "the controller did not run to its end"
+    assert rep["stale_sensor_events"] == 1
+    changes = rep["state_changes"]
+    states = [s for _, s in changes]
+    assert states[-1] == "Stopped" and states[-2] == "FailSafe", changes
+    t_failsafe = changes[-2][0]
+    assert KILL_AT_S - 0.5 < t_failsafe < KILL_AT_S + 0.5, changes
+
+    rec = ctrl.record()
+    t, u, fresh = rec["t"], rec["u"], rec["fresh"]
+    last = int(np.flatnonzero(fresh > 0)[-1])
+    t_last = t[last]
+    # fail-safe after 4 control periods without a sample (the default --stale-after)
+    assert t_failsafe <= t_last + 4 * CONTROL_DT + 1e-9, (t_last, t_failsafe)
+    after = t >= t_failsafe - 1e-9
+    print(f"last fresh sample at t = {t_last:.4f} s, fail-safe at t = {t_failsafe:.4f} s, "
+          f"{after.sum()} periods at the fail-safe voltage")
+    assert after.sum() > 0.25 * len(t)
+    assert np.all(u[after] == 0.0), u[after][u[after] != 0.0][:10]
+    assert np.any(u[t < t_last] != 0.0)
+
+
+def test_host_stall_trips_no_watchdog(tmp_path):
+    """Both nodes frozen together for 60 ms (SIGSTOP/SIGCONT), as in a VM stall, twice: the plant
+    holds the voltage through the skipped steps, no watchdog trip, no fail-safe on either side."""
+    ctrl, plant, epoch = start_pair(fresh_port(), 3.0, tmp_path, RT, RT)
+    try:
+        for at in (1.0, 2.0):
+            sleep_until(epoch + at)
+            os.kill(plant.pid, signal.SIGSTOP)
+            os.kill(ctrl.pid, signal.SIGSTOP)
+            time.sleep(0.06)
+            os.kill(plant.pid, signal.SIGCONT)
+            os.kill(ctrl.pid, signal.SIGCONT)
+        assert plant.wait(60) == 0, plant.stderr()
+        assert ctrl.wait(60) == 0, ctrl.stderr()
+    finally:
+        ctrl.kill()
+        plant.kill()
+    p, c = plant.report(), ctrl.report()
+    print(f"plant skipped {p['skipped_steps']} steps, controller {c['skipped_periods']} periods; "
+          f"plant deadline misses {p['deadline_misses']} ({p['deadline_misses_in_stalls']} in stalls)")
+    assert p["skipped_steps"] >= 2 * 40  # the stalls happened: 2 x 60 ms at 1.25 ms
+    assert p["watchdog_trips"] == [], p["watchdog_trips"]
+    assert [s for _, s in p["state_changes"]] == ["Booting", "Running", "Stopped"], p["state_changes"]
+    assert c["stale_sensor_events"] == 0
+    assert "FailSafe" not in [s for _, s in c["state_changes"]], c["state_changes"]

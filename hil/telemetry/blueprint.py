@@ -168,7 +168,7 @@ def default_blueprint() -> rrb.Blueprint:
         name="Bus",
     )
     states = rrb.TextLogView(origin="/", contents=[PLANT_STATE, CONTROLLER_STATE], name="Node states")
-    side = rrb.Vertical(timing, bus, states, row_shares=[2, 2, 1], name="Run")
+    side = rrb.Vertical(timing, bus, states, row_shares=[3, 3, 2.5], name="Run")
     return rrb.Blueprint(
         rrb.Horizontal(paper, side, column_shares=[3, 2]),
         rrb.TimePanel(timeline=SIM_TIMELINE),

@@ -114,7 +114,7 @@ SERIES_STYLE: dict[str, tuple[str, tuple[int, int, int]]] = {
     CONTROLLER_X_D: ("x_d (reference)", _ORANGE),
     CONTROLLER_U: ("u commanded", _GREEN),
     PLANT_U_APPLIED: ("u applied (plant)", _PURPLE),
-    CONTROLLER_TRACKING: ("x_d - x", _RED),
+    CONTROLLER_TRACKING: ("x - x_d", _RED),
     CONTROLLER_E: ("e (combined error)", _PINK),
     CONTROLLER_D_HAT: ("d_hat (estimate)", _GREEN),
     PLANT_D_TRUE: ("d(u) true", _GREY),
@@ -152,7 +152,7 @@ def default_blueprint() -> rrb.Blueprint:
     paper = rrb.Vertical(
         _series("Tracking: x and x_d [m]", PLANT_X, CONTROLLER_X_D),
         _series("Control voltage u [V]", CONTROLLER_U, PLANT_U_APPLIED),
-        _series("Tracking error x_d - x [m]", CONTROLLER_TRACKING),
+        _series("Tracking error x - x_d [m]", CONTROLLER_TRACKING),
         _series("Dead zone: d_hat vs d(u) [V]", CONTROLLER_D_HAT, PLANT_D_TRUE),
         name="Paper",
     )

@@ -37,7 +37,7 @@ from hil.telemetry import blueprint as bp
 from hil.telemetry.sinks import HelperProcess, find_rerun_binary, free_port, grpc_url
 
 REPO = Path(__file__).resolve().parents[1]
-PAPER_PANELS = ("Tracking: x and x_d [m]", "Control voltage u [V]", "Tracking error x_d - x [m]",
+PAPER_PANELS = ("Tracking: x and x_d [m]", "Control voltage u [V]", "Tracking error x - x_d [m]",
                 "Dead zone: d_hat vs d(u) [V]")
 
 

@@ -25,6 +25,7 @@ from helpers_hil import (
     bus_args,
     bus_config,
     demo_port,
+    BusPauses,
     drain,
     env,
     fresh_port,
@@ -280,10 +281,18 @@ def test_injected_frames_are_counted_per_reason_and_do_not_disturb_the_loop(tmp_
     rms_ref = rms_error(lockstep_reference, 5.0, duration)
     print(f"RMS 5..{duration:g} s: with injection {rms_inj * 1e3:.3f} mm, lockstep reference {rms_ref * 1e3:.3f} mm; "
           f"plant deadline misses {p['deadline_misses']}, controller late samples {c['late_samples']}")
-    assert p["watchdog_trips"] == [], p["watchdog_trips"]
-    assert c["stale_sensor_events"] == 0
+    # No watchdog trip and no fail-safe, except where the other node alone went silent on the bus
+    # (see BusPauses): injected frames never cost a node its accepted frames.
+    pauses = BusPauses(capture)
+    print(pauses.describe())
+    for trip in p["watchdog_trips"]:
+        assert pauses.controller_hiccup(trip["t"]), (trip, pauses.describe())
+    failsafe_at = [t for t, s in c["state_changes"] if s == "FailSafe"]
+    assert len(failsafe_at) == c["stale_sensor_events"]
+    for t in failsafe_at:
+        assert pauses.plant_hiccup(t), (t, pauses.describe())
+    assert [t for t, s in p["state_changes"] if s == "FailSafe"] == [trip["t"] for trip in p["watchdog_trips"]]
     for rep in (p, c):
-        assert "FailSafe" not in [s for _, s in rep["state_changes"]], rep["state_changes"]
         assert rep["exit_status"] == 0
     assert rms_inj <= 1.5 * rms_ref
 

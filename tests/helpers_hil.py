@@ -8,6 +8,7 @@ group when a test ends, whatever happened.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -45,15 +46,17 @@ def bus_args(port: int) -> list[str]:
 
 
 def kill_group(proc: subprocess.Popen) -> None:
-    """SIGKILL the process group of ``proc`` (its session leader) if anything of it is left."""
-    try:
+    """SIGKILL the process group of ``proc`` (its session leader) unless ``proc`` has been reaped.
+
+    Only while the leader is unreaped is its PID, the group's ID, sure to be still ours. The
+    children of a reaped ``hil demo`` stop by themselves (they watch their parent).
+    """
+    if proc.poll() is not None:
+        return
+    with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(proc.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
-    try:
+    with contextlib.suppress(subprocess.TimeoutExpired):
         proc.wait(10)
-    except subprocess.TimeoutExpired:
-        pass
 
 
 class Run:
@@ -78,7 +81,8 @@ def run_hil(args, timeout: float) -> Run:
     except subprocess.TimeoutExpired:
         kill_group(proc)
         out, err = proc.communicate()
-        raise AssertionError(f"hil {' '.join(map(str, args))} did not finish within {timeout} s\n{out}\n{err}")
+        what = " ".join(map(str, args))
+        raise AssertionError(f"hil {what} did not finish within {timeout} s\n{out}\n{err}") from None
     finally:
         kill_group(proc)
     return Run(cmd, proc.returncode, out, err, time.monotonic() - t0)
@@ -98,7 +102,7 @@ class Node:
         self.report_path = out_dir / f"{kind}.json"
         self.record_path = out_dir / f"{kind}.npz"
         self.stderr_path = out_dir / f"{kind}.stderr"
-        self._stderr = open(self.stderr_path, "w")
+        self._stderr = open(self.stderr_path, "w")  # noqa: SIM115 - open while the process runs
         self.proc = subprocess.Popen(
             [*HIL, kind, "--duration", str(duration), *bus_args(port), "--report", str(self.report_path),
              "--record", str(self.record_path), "--sync-stdin", *RERUN_OFF, *map(str, extra)],

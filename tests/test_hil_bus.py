@@ -18,14 +18,13 @@ import can
 import cantools
 import numpy as np
 import pytest
-
 from helpers_hil import (
     DBC,
     RERUN_OFF,
+    BusPauses,
     bus_args,
     bus_config,
     demo_port,
-    BusPauses,
     drain,
     env,
     fresh_port,
@@ -38,6 +37,7 @@ from helpers_hil import (
     run_hil,
     start_hil,
 )
+
 from hil.bus.codec import Codec, crc8_profile2
 from hil.bus.config import INTERFACE_LOCAL_GROUP
 from hil.scenario import load_scenario
@@ -212,11 +212,11 @@ def test_injected_frames_are_counted_per_reason_and_do_not_disturb_the_loop(tmp_
     run_dir, csv = tmp_path / "reports", tmp_path / "injected.csv"
     bus = open_bus(bus_config(port))
     capture: list[can.Message] = []
-    out, err = open(tmp_path / "demo.out", "w"), open(tmp_path / "demo.err", "w")
     # SCHED_FIFO nodes: what is measured is the effect of the injected frames, not of this process
     # (or others on the 2 cores) taking the CPU from a node for 10 ms
-    demo = start_hil(["demo", "--duration", duration, *bus_args(port), "--report-dir", run_dir, "--export", csv,
-                      "--realtime-priority", *RERUN_OFF], out, err)
+    with open(tmp_path / "demo.out", "w") as out, open(tmp_path / "demo.err", "w") as err:
+        demo = start_hil(["demo", "--duration", duration, *bus_args(port), "--report-dir", run_dir, "--export", csv,
+                          "--realtime-priority", *RERUN_OFF], out, err)
     try:
         next_frame(bus, VC, capture, timeout=60)  # the loop runs
         t0 = time.monotonic()
@@ -234,8 +234,6 @@ def test_injected_frames_are_counted_per_reason_and_do_not_disturb_the_loop(tmp_
     finally:
         kill_group(demo)
         bus.shutdown()
-        out.close()
-        err.close()
     demo_out, demo_err = (tmp_path / "demo.out").read_text(), (tmp_path / "demo.err").read_text()
     assert demo.returncode == 0, demo_out + demo_err
 
@@ -305,15 +303,13 @@ def test_two_demos_at_once_do_not_hear_each_other(tmp_path):
     for i in range(2):
         d = tmp_path / f"run{i}"
         d.mkdir()
-        out, err = open(d / "out", "w"), open(d / "err", "w")
         # SCHED_FIFO nodes: four loops on two cores must not starve each other's socket buffers into
         # overflowing (the kernel drops frames then, counted as counter gaps), which is not crosstalk
-        runs.append((d, start_hil(["demo", "--duration", 8, "--report-dir", d / "reports", "--realtime-priority",
-                                   *RERUN_OFF], out, err)))
-        out.close()
-        err.close()
+        with open(d / "out", "w") as out, open(d / "err", "w") as err:
+            runs.append((d, start_hil(["demo", "--duration", 8, "--report-dir", d / "reports", "--realtime-priority",
+                                       *RERUN_OFF], out, err)))
     try:
-        for d, proc in runs:
+        for _, proc in runs:
             proc.wait(120)
     finally:
         for _, proc in runs:
@@ -374,11 +370,11 @@ def test_can_logger_and_can_log_capture_decode_with_the_dbc(tmp_path):
     db = cantools.database.load_file(str(DBC))
     port = fresh_port()
     capture = tmp_path / "capture.log"
-    log_out = open(tmp_path / "logger.out", "w")
-    logger = subprocess.Popen(
-        [sys.executable, "-m", "can.logger", "-i", "udp_multicast", "-c", INTERFACE_LOCAL_GROUP,
-         "--bus-kwargs", f"port={port}", "fd=False", "-f", str(capture)],
-        stdout=log_out, stderr=subprocess.STDOUT, env=env(), start_new_session=True)
+    with open(tmp_path / "logger.out", "w") as log_out:
+        logger = subprocess.Popen(
+            [sys.executable, "-m", "can.logger", "-i", "udp_multicast", "-c", INTERFACE_LOCAL_GROUP,
+             "--bus-kwargs", f"port={port}", "fd=False", "-f", str(capture)],
+            stdout=log_out, stderr=subprocess.STDOUT, env=env(), start_new_session=True)
     try:
         deadline = time.monotonic() + 60
         while "Connected to" not in (tmp_path / "logger.out").read_text():
@@ -391,7 +387,6 @@ def test_can_logger_and_can_log_capture_decode_with_the_dbc(tmp_path):
         logger.wait(30)
     finally:
         kill_group(logger)
-        log_out.close()
     reports = load_reports(tmp_path / "reports")
     _check_counts(_decode_log(capture, db), reports, "python -m can.logger (.log)")
     _check_counts(_decode_log(tmp_path / "run.blf", db), reports, "hil demo --can-log run.blf")

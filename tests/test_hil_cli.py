@@ -7,7 +7,6 @@ import signal
 import time
 
 import pytest
-
 from helpers_hil import (
     RERUN_OFF,
     bus_args,
@@ -21,6 +20,7 @@ from helpers_hil import (
     run_hil,
     start_hil,
 )
+
 from hil.bus.codec import Codec
 
 pytestmark = pytest.mark.bus
@@ -33,10 +33,8 @@ def _start_running_demo(tmp_path, extra=()):
     both nodes are running (their frames are on the bus)."""
     port = fresh_port()
     bus = open_bus(bus_config(port))
-    out, err = open(tmp_path / "demo.out", "w"), open(tmp_path / "demo.err", "w")
-    demo = start_hil(["demo", "--duration", 60, *bus_args(port), *RERUN_OFF, *extra], out, err)
-    out.close()
-    err.close()
+    with open(tmp_path / "demo.out", "w") as out, open(tmp_path / "demo.err", "w") as err:
+        demo = start_hil(["demo", "--duration", 60, *bus_args(port), *RERUN_OFF, *extra], out, err)
     try:
         seen: list = []
         next_frame(bus, PS, seen, timeout=60)

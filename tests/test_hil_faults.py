@@ -14,7 +14,6 @@ import time
 
 import numpy as np
 import pytest
-
 from helpers_hil import BusPauses, Capture, fresh_port, sleep_until, start_pair
 
 pytestmark = pytest.mark.bus

@@ -100,18 +100,10 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
     return "\n".join(out)
 
 
-def run(args) -> int:
-    scenario = load_scenario(args.scenario)
-    bus = bus_config_from_args(args)
-    duration = args.duration or scenario.spec.run.duration_s
-    with TelemetrySession.for_parent(args.rerun) as session:
-        opts = DemoOptions(scenario=scenario, scenario_ref=args.scenario, duration_s=duration, bus=bus,
-                           allow_network=args.allow_network, lockstep=args.lockstep,
-                           compensation=not args.no_compensation, realtime_priority=args.realtime_priority,
-                           can_log=args.can_log, telemetry_args=session.child_args(),
-                           run_dir=args.report_dir)
-        res = run_demo(opts)
+def _print_results(res, opts, args, scenario, duration) -> None:
     print(format_summary(res, opts))
+    if args.report_dir:
+        print(f"node reports and records in {args.report_dir}")
     if res.record is not None and len(res.record):
         period = scenario.trajectory().period_s
         if period is not None and duration > period:
@@ -123,6 +115,22 @@ def run(args) -> int:
 
             for path in write_plots([res.record], args.plots, name=f"{scenario.name}-demo"):
                 print(f"wrote {path}")
+
+
+def run(args) -> int:
+    scenario = load_scenario(args.scenario)
+    bus = bus_config_from_args(args)
+    duration = args.duration or scenario.spec.run.duration_s
+    with TelemetrySession.for_parent(args.rerun) as session:
+        opts = DemoOptions(scenario=scenario, scenario_ref=args.scenario, duration_s=duration, bus=bus,
+                           allow_network=args.allow_network, lockstep=args.lockstep,
+                           compensation=not args.no_compensation, realtime_priority=args.realtime_priority,
+                           can_log=args.can_log, telemetry_args=session.child_args(),
+                           run_dir=args.report_dir)
+        res = run_demo(opts)
+        _print_results(res, opts, args, scenario, duration)
+        if not res.interrupted:
+            session.hold()  # `--rerun serve`: the web viewer stays up until Ctrl-C
     if res.interrupted:
         raise KeyboardInterrupt
     if res.failures:

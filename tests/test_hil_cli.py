@@ -62,7 +62,7 @@ def test_ctrl_c_stops_demo_and_both_nodes(tmp_path):
     try:
         t0 = time.monotonic()
         os.killpg(demo.pid, signal.SIGINT)  # as the terminal does: the whole foreground group
-        status = demo.wait(30)
+        status = demo.wait(15)  # a hang guard; the time taken is printed
         took = time.monotonic() - t0
         left = _wait_gone(nodes, 10)
     finally:

@@ -65,6 +65,8 @@ def run(args: argparse.Namespace) -> int:
             try:
                 record = run_in_process(scenario, args.duration, compensation=compensation, progress=progress,
                                         on_step=_telemetry_hook(tel) if tel is not None else None)
+                if tel is not None and getattr(tel, "session", None) is not None:
+                    tel.session.hold()  # `--rerun serve`: the web viewer stays up until Ctrl-C
             finally:
                 progress.close()
                 if tel is not None:

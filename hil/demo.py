@@ -11,6 +11,7 @@ Children also watch their parent: if the parent dies they stop themselves, so no
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -130,10 +131,8 @@ def _node_command(kind: str, opts: DemoOptions, run_dir: Path) -> list[str]:
 def _stop(procs: dict[str, subprocess.Popen], sig=signal.SIGTERM) -> None:
     for p in procs.values():
         if p.poll() is None:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 p.send_signal(sig)
-            except ProcessLookupError:
-                pass
     deadline = time.monotonic() + STOP_GRACE_S
     for p in procs.values():
         try:

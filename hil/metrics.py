@@ -83,8 +83,11 @@ def format_table(metrics: list[Metrics]) -> str:
         rows.append((m.label, _mm(m.rms_first_m), _mm(m.max_first_m), _mm(m.rms_second_m), _mm(m.max_second_m),
                      f"{m.u_min_v:+.2f} .. {m.u_max_v:+.2f}", d_med, within))
     widths = [max(len(str(r[i])) for r in (head, *rows)) for i in range(len(head))]
-    lines = ["  ".join(str(c).ljust(w) if i == 0 else str(c).rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
-             for r in (head, *rows)]
+    def line(r):
+        cells = zip(r, widths, strict=True)
+        return "  ".join(str(c).ljust(w) if i == 0 else str(c).rjust(w) for i, (c, w) in enumerate(cells))
+
+    lines = [line(r) for r in (head, *rows)]
     lines.insert(1, "  ".join("-" * w for w in widths))
     note = (f"periods of x_d: 1st = learning, 2nd = steady; d_hat compared where |u| > {ESTIMATE_MIN_ABS_U_V} V "
             "in the 2nd period")

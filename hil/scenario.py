@@ -9,6 +9,7 @@ the key and the problem.
 
 from __future__ import annotations
 
+import itertools
 import math
 import tomllib
 from dataclasses import dataclass
@@ -84,7 +85,7 @@ class ControllerSection(_Section):
     @model_validator(mode="after")
     def _centres_increasing(self) -> ControllerSection:
         c = self.fuzzy_centres_v
-        if any(b <= a for a, b in zip(c, c[1:])):
+        if any(b <= a for a, b in itertools.pairwise(c)):
             raise ValueError(f"fuzzy_centres_v must be strictly increasing, got {c}")
         return self
 

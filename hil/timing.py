@@ -82,7 +82,7 @@ class TimingStats:
             raise ValueError(f"quantile must be within 0..1, got {q}")
         rank = max(1, math.ceil(q * self.count))
         seen = 0
-        for i, n in enumerate(self._hist):
+        for i, n in enumerate(self._hist):  # noqa: B007 - i is used after the loop
             seen += n
             if seen >= rank:
                 break

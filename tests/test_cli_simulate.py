@@ -34,7 +34,8 @@ def test_simulate_exports_plots_and_table(tmp_path):
 def test_single_run_export_uses_the_given_path(tmp_path):
     r = hil("simulate", "--duration", "1", "--no-compensation", "--export", str(tmp_path / "a.csv"))
     assert r.returncode == 0, r.stderr
-    rows = list(csv.DictReader(open(tmp_path / "a.csv")))
+    with open(tmp_path / "a.csv") as f:
+        rows = list(csv.DictReader(f))
     assert len(rows) == 400 and all(float(r["d_hat"]) == 0.0 for r in rows)
 
 

@@ -490,7 +490,7 @@ def test_fuzz_decode_never_raises(db, plant):
     dbc_ids = [m.frame_id for m in db.messages]
     n = 5000
     accepted = 0
-    for i in range(n):
+    for _ in range(n):
         kind = rng.random()
         if kind < 0.3:
             # A valid frame, possibly corrupted.

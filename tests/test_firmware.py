@@ -5,8 +5,7 @@ import math
 
 import pytest
 
-from firmware_sim.control_law import (ControllerParams, ControllerState, Reference, Sensors, initial_state,
-                                      step)
+from firmware_sim.control_law import ControllerParams, ControllerState, Reference, Sensors, initial_state, step
 from firmware_sim.fuzzy import PAPER_CENTRES_V, active_rules, estimate, memberships
 from firmware_sim.model import NominalModel
 from firmware_sim.reference import ConstantTrajectory, SineTrajectory

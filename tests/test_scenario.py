@@ -58,7 +58,8 @@ def test_wrong_type(tmp_path):
 
 def test_missing_value(tmp_path):
     full = load_scenario("paper-constant").source
-    body = open(full).read().replace("total_mass_kg = 250.0", "")
+    with open(full) as f:
+        body = f.read().replace("total_mass_kg = 250.0", "")
     reject(write(tmp_path, body), "plant.total_mass_kg", "missing value")
 
 

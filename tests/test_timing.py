@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 
@@ -123,7 +124,7 @@ def test_no_burst_after_stall_each_wait_blocks():
     for _ in range(20):
         assert p.wait() == 0
         wakes.append(clk.t)
-    gaps = [b - a for a, b in zip(wakes, wakes[1:])]
+    gaps = [b - a for a, b in itertools.pairwise(wakes)]
     assert all(g == pytest.approx(0.00125, abs=1e-5) for g in gaps)
 
 

@@ -22,7 +22,8 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--stale-after", type=int, default=4, metavar="N",
                    help="go to the fail-safe output after N control periods without a valid sensor frame (default 4)")
     p.add_argument("--reply-timeout", type=positive_float, default=2.0, metavar="S",
-                   help="lockstep: fail when the other node is silent this long (default 2; five times that for the first frame)")
+                   help="lockstep: fail when the other node is silent this long "
+                        "(default 2; five times that for the first frame)")
     add_telemetry_arguments(p)
     p.set_defaults(func=run)
 

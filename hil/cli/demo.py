@@ -66,7 +66,7 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
                      str(b["rejected_total"] - b["codec"]["unknown_id"]), str(b["codec"]["unknown_id"]),
                      str(b["codec"]["own_frame"]), str(res.exit_status.get(kind))))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    out += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    out += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
     for kind in ("plant", "controller"):
         rep = res.reports.get(kind)
         if rep is None:
@@ -79,7 +79,8 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
     if p is not None:
         periods = max(1, p["control_periods"])
         out.append(f"deadline misses: {p['deadline_misses']} of {periods} control periods "
-                   f"({100 * p['deadline_misses'] / periods:.3f} %), {p['deadline_misses_in_stalls']} during host stalls; "
+                   f"({100 * p['deadline_misses'] / periods:.3f} %), "
+                   f"{p['deadline_misses_in_stalls']} during host stalls; "
                    f"stale-sample commands {p['stale_sample_commands']}")
         lat = p["latency_s"]
         out.append(f"sensor-to-command latency: p50 {_us(lat, 'p50')}, p99 {_us(lat, 'p99')}, max {_us(lat, 'max')}")

@@ -23,7 +23,8 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--command-wait", type=positive_float, default=0.9e-3, metavar="S",
                    help="how long a control-boundary step waits for its command, real time (default 0.0009)")
     p.add_argument("--reply-timeout", type=positive_float, default=2.0, metavar="S",
-                   help="lockstep: fail when the other node is silent this long (default 2; five times that for the first frame)")
+                   help="lockstep: fail when the other node is silent this long "
+                        "(default 2; five times that for the first frame)")
     add_telemetry_arguments(p)
     p.set_defaults(func=run)
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..errors import HilError
 from ..metrics import compute_metrics, format_table
 from ..plots import write_plots
 from ..scenario import load_scenario
 from ..simulate import run_in_process
-from ..errors import HilError
 from ..telemetry import add_telemetry_arguments, telemetry_from_args
 from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS, PLANT, PLANT_SIGNALS
 from .common import Progress, add_scenario_argument, numbered_path

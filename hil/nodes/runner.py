@@ -108,7 +108,8 @@ def run_node(kind: str, args, make_node, telemetry) -> int:
 
 def add_node_arguments(p) -> None:
     p.add_argument("--lockstep", action="store_true",
-                   help="wait, by counter, for each command before integrating (deterministic, as fast as the bus allows)")
+                   help="wait, by counter, for each command before integrating "
+                        "(deterministic, as fast as the bus allows)")
     p.add_argument("--realtime-priority", action="store_true",
                    help="try SCHED_FIFO for the loop (when permitted; never required)")
     p.add_argument("--busy-poll", action="store_true",

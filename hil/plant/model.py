@@ -28,6 +28,9 @@ class PlantState(NamedTuple):
     p_load: float  # Pa
 
 
+AT_REST = PlantState(0.0, 0.0, 0.0)
+
+
 def dead_zone_d(u: float, delta_l: float, delta_r: float) -> float:
     """d(u) of eq. (dzone3): the part of u the dead-zone swallows, so that x_sp = k_v (u - d(u))."""
     if u <= delta_l:
@@ -41,7 +44,7 @@ class Plant:
     """The plant emulator's physics. ``advance(u, n)`` integrates n steps of ``dt`` with u held."""
 
     def __init__(self, params: PlantParams, supply: Callable[[float], float], dt: float,
-                 initial: PlantState = PlantState(0.0, 0.0, 0.0), t0: float = 0.0) -> None:
+                 initial: PlantState = AT_REST, t0: float = 0.0) -> None:
         self.params = params
         self.supply = supply
         self.dt = dt

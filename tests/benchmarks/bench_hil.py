@@ -110,7 +110,8 @@ def main() -> None:
     ap.add_argument("--rtt-n", type=int, default=4000)
     ap.add_argument("--fifo", action="store_true", help="SCHED_FIFO in both nodes (real-time run)")
     ap.add_argument("--telemetry", action="store_true",
-                    help="instead: telemetry off against save=file, side by side (lockstep loop time, real-time misses)")
+                    help="instead: telemetry off against save=file, side by side "
+                         "(lockstep loop time, real-time misses)")
     args = ap.parse_args()
     result = {}
     if args.telemetry:
@@ -141,7 +142,8 @@ def main() -> None:
           f"{per_step * 1e6:.0f} us per control step; latency p50 {us(p['latency_s']['p50'])}")
     raw_poll = rtt(args.rtt_n, True)
     raw_block = rtt(args.rtt_n, False)
-    print(f"raw round trip of the same bus: busy-polling p50 {raw_poll['p50_us']:.0f} us p99 {raw_poll['p99_us']:.0f} us; "
+    print(f"raw round trip of the same bus: busy-polling p50 {raw_poll['p50_us']:.0f} us "
+          f"p99 {raw_poll['p99_us']:.0f} us; "
           f"blocking p50 {raw_block['p50_us']:.0f} us p99 {raw_block['p99_us']:.0f} us")
     print(f"  lockstep step / raw busy-poll RTT p50 = {per_step * 1e6 / raw_poll['p50_us']:.2f}")
     result["lockstep"] = {"realtime_factor": factor, "us_per_step": per_step * 1e6,

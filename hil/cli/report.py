@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..metrics import compute_metrics, format_table
-from ..plots import write_plots
 from ..report import record_from_recording
 from ..scenario import load_scenario
 
@@ -27,6 +26,8 @@ def run(args) -> int:
     period = load_scenario(args.scenario).trajectory().period_s
     record = record_from_recording(args.recording)
     if args.plots:
+        from ..plots import write_plots  # matplotlib only when figures are asked for
+
         for path in write_plots([record], args.plots, name=args.recording.stem):
             print(f"wrote {path}")
     if args.export:

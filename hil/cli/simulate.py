@@ -7,7 +7,6 @@ from pathlib import Path
 
 from ..errors import HilError
 from ..metrics import compute_metrics, format_table
-from ..plots import write_plots
 from ..scenario import load_scenario
 from ..simulate import run_in_process
 from ..telemetry import add_telemetry_arguments, telemetry_from_args
@@ -79,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
                 path = r.write_csv(numbered_path(args.export, r.label, several))
                 print(f"wrote {path}")
         if args.plots:
+            from ..plots import write_plots  # matplotlib only when figures are asked for
+
             for path in write_plots(records, args.plots, name=scenario.name):
                 print(f"wrote {path}")
     print(format_table(results))

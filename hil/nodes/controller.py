@@ -26,7 +26,7 @@ from firmware_sim.app import BOOTING, FAILSAFE, STOPPED, FirmwareApp, FirmwareCo
 from ..errors import NodeFailure
 from ..scenario import Scenario
 from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS
-from ..timing import Pacer
+from ..timing import Pacer, TimingStats
 from .port import EMPTY, BusPort, RateMeter
 
 LOG = logging.getLogger(__name__)
@@ -46,7 +46,11 @@ class ControllerNodeConfig:
     stale_after_periods: int = 4
     failsafe_voltage_v: float = 0.0
     sample_max_age_s: float = 0.5e-3
-    sample_window_s: float = 0.7e-3
+    sample_window_s: float = 0.7e-3  # from the start of the period
+    # Wake this long before the period starts, to take in the frames already queued (own echoes,
+    # status frames, the previous sample) before the period's sample arrives: then that sample is
+    # handled the moment it comes, and the command goes straight out.
+    drain_lead_s: float = 0.3e-3
     reply_timeout_s: float = 2.0  # lockstep: sensor frames silent this long means the plant is gone
     start_wait_s: float = 10.0
     busy_poll: bool = False
@@ -70,6 +74,7 @@ class ControllerNode:
         choices = codec.message("ControllerHeartbeat").get_signal_by_name("NodeState").choices
         self.state_value = {str(name): value for value, name in choices.items()}
         self.rows: list[tuple] = []
+        self.work = TimingStats()  # real time: busy time of a period, waiting for the sample excluded
         self.steps_done = 0
         self.overruns = 0
         self.late_samples = 0  # periods that had to use an older sample
@@ -176,7 +181,8 @@ class ControllerNode:
     def _run_realtime(self) -> None:
         cfg, clock = self.cfg, self.clock
         start = cfg.epoch if cfg.epoch is not None else clock() + 0.05
-        self.pacer = pacer = Pacer(self.T, start=start - self.T, clock=clock)
+        lead = cfg.drain_lead_s
+        self.pacer = pacer = Pacer(self.T, start=start - self.T - lead, clock=clock)
         wall_offset = time.time() - clock()  # python-can stamps frames on the time.time() scale
         k = 0
         while k < self.n_steps:
@@ -186,17 +192,20 @@ class ControllerNode:
                 k += skipped
                 if k >= self.n_steps:
                     break
-            period_start = pacer.deadline(pacer.tick)
+            period_start = pacer.deadline(pacer.tick) + lead
+            woke = clock()
             self._fresh = False
             self._drain()
             this_period = self._fresh and self._sample_stamp >= period_start + wall_offset - cfg.sample_max_age_s
+            waited = 0.0
             if not this_period:
-                if self._wait_sample(clock() + cfg.sample_window_s):
-                    this_period = True
-                else:
+                wait_start = clock()
+                if not self._wait_sample(period_start + cfg.sample_window_s):
                     self.late_samples += 1
+                waited = clock() - wait_start
             self._control(k, self._fresh)
-            if clock() > pacer.deadline(pacer.tick + 1):
+            self.work.add(clock() - woke - waited)
+            if clock() > pacer.deadline(pacer.tick + 1) + lead:
                 self.overruns += 1
             k += 1
 
@@ -232,6 +241,7 @@ class ControllerNode:
             "loop_overruns": self.overruns,
             "late_samples": self.late_samples,
             "jitter_s": pacer.stats.summary() if pacer is not None else None,
+            "work_s": self.work.summary(),
             "skipped_periods": pacer.missed if pacer is not None else 0,
             "plant_state": self.plant_state,
             "bus": self.port.summary(),

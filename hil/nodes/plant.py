@@ -96,6 +96,7 @@ class PlantNode:
         self.recoveries = 0
         self.state_changes: list[tuple[float, str]] = [(0.0, BOOTING)]
         self.latency = TimingStats()
+        self.work = TimingStats()  # real time: busy time of a step, waiting for the command excluded
         self.pacer: Pacer | None = None
         self.controller_state = None
         self.rows: list[tuple] = []
@@ -269,8 +270,12 @@ class PlantNode:
             t = step * self.h
             counter = self._publish_sensors(step, tick_start)
             self.fresh = False
+            waited = 0.0
             if step % ratio == 0 and counter is not None:
-                if not self._wait_command(step, counter, tick_start + cfg.command_wait_s):
+                wait_start = clock()
+                got = self._wait_command(step, counter, tick_start + cfg.command_wait_s)
+                waited = clock() - wait_start
+                if not got:
                     self.deadline_misses += 1
                     self._drain(step)
                     if self.fresh:
@@ -281,6 +286,8 @@ class PlantNode:
             self._watchdog(step, t, now)
             self._integrate(step, self.fresh)
             self._periodic(step, now)
+            # The step's own work, without the wait for the command: what telemetry could slow down.
+            self.work.add(clock() - tick_start - waited)
             step += 1
 
     def _run_lockstep(self) -> None:
@@ -332,6 +339,7 @@ class PlantNode:
             "control_periods": (self.steps_done + self.ratio - 1) // self.ratio,
             "stale_sample_commands": self.stale_sample_commands,
             "latency_s": self.latency.summary(),
+            "work_s": self.work.summary(),
             "jitter_s": pacer.stats.summary() if pacer is not None else None,
             "skipped_steps": pacer.missed if pacer is not None else 0,
             "watchdog_trips": self.watchdog_trips,

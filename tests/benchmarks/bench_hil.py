@@ -161,16 +161,27 @@ def telemetry_overhead(args) -> None:
     off, on = sorted(loops[False])[1], sorted(loops[True])[1]
     print(f"lockstep {args.lockstep_s:g} s, per control step (median of 3): telemetry off {off * 1e6:.1f} us, "
           f"on {on * 1e6:.1f} us -> +{100 * (on / off - 1):.1f} %")
-    misses = {}
+    misses, work = {}, {}
     for tel in (False, True):
-        p = demo(args.realtime_s, False, args.fifo, tel)["plant"]
+        rep = demo(args.realtime_s, False, args.fifo, tel)
+        p, c = rep["plant"], rep["controller"]
         misses[tel] = (p["deadline_misses"], p["deadline_misses_in_stalls"], p["latency_s"]["p99"])
+        work[tel] = (p["work_s"]["mean"], c["work_s"]["mean"], p["work_s"]["p99"], c["work_s"]["p99"])
         print(f"real time {args.realtime_s:g} s, telemetry {'on ' if tel else 'off'}: deadline misses "
-              f"{misses[tel][0]} ({misses[tel][1]} in host stalls), latency p99 {us(misses[tel][2])}")
+              f"{misses[tel][0]} ({misses[tel][1]} in host stalls), latency p99 {us(misses[tel][2])}; "
+              f"work per step: plant mean {us(work[tel][0])} p99 {us(work[tel][2])}, "
+              f"controller mean {us(work[tel][1])} p99 {us(work[tel][3])}")
+    added_plant = 100 * (work[True][0] / work[False][0] - 1)
+    added_ctrl = 100 * (work[True][1] / work[False][1] - 1)
+    print(f"  added loop work with telemetry: plant {added_plant:+.1f} %, "
+          f"controller {added_ctrl:+.1f} %")
     print(json.dumps({"lockstep_step_off_us": off * 1e6, "lockstep_step_on_us": on * 1e6,
-                      "added_percent": 100 * (on / off - 1), "realtime_misses_off": misses[False][0],
-                      "realtime_misses_on": misses[True][0]}))
-
+                      "lockstep_added_percent": 100 * (on / off - 1),
+                      "realtime_work_added_percent_plant": added_plant,
+                      "realtime_work_added_percent_controller": added_ctrl,
+                      "realtime_misses_off": misses[False][0], "realtime_misses_on": misses[True][0],
+                      "realtime_misses_in_stalls_off": misses[False][1],
+                      "realtime_misses_in_stalls_on": misses[True][1]}))
 
 if __name__ == "__main__":
     main()

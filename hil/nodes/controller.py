@@ -27,7 +27,7 @@ from ..errors import NodeFailure
 from ..scenario import Scenario
 from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS
 from ..timing import Pacer, TimingStats
-from .port import EMPTY, BusPort, RateMeter
+from .port import EMPTY, BusPort, CycleTimer, RateMeter
 
 LOG = logging.getLogger(__name__)
 
@@ -50,7 +50,7 @@ class ControllerNodeConfig:
     # Wake this long before the period starts, to take in the frames already queued (own echoes,
     # status frames, the previous sample) before the period's sample arrives: then that sample is
     # handled the moment it comes, and the command goes straight out.
-    drain_lead_s: float = 0.3e-3
+    drain_lead_s: float = 0.0
     reply_timeout_s: float = 2.0  # lockstep: sensor frames silent this long means the plant is gone
     start_wait_s: float = 10.0
     busy_poll: bool = False
@@ -69,8 +69,8 @@ class ControllerNode:
         self.T = s.control_dt
         self.n_steps = int(round(cfg.duration_s / self.T))
         codec = port.codec
-        self.status_every = max(1, round(codec.cycle_time_s("ControllerStatus") / self.T))
-        self.heartbeat_every = max(1, round(codec.cycle_time_s("ControllerHeartbeat") / self.T))
+        self.status_timer = CycleTimer(codec.cycle_time_s("ControllerStatus"), self.T, cfg.lockstep)
+        self.heartbeat_timer = CycleTimer(codec.cycle_time_s("ControllerHeartbeat"), self.T, cfg.lockstep)
         choices = codec.message("ControllerHeartbeat").get_signal_by_name("NodeState").choices
         self.state_value = {str(name): value for value, name in choices.items()}
         self.rows: list[tuple] = []
@@ -142,15 +142,16 @@ class ControllerNode:
             if self.app.state == FAILSAFE:
                 LOG.warning("controller: no valid sensor sample for %d periods: fail-safe output %.2f V",
                             self.cfg.stale_after_periods, self.cfg.failsafe_voltage_v)
-        if k % self.status_every == 0:
+        now = self.clock()
+        if self.status_timer.due(k, now):
             d = diag
             self.port.send("ControllerStatus", {
                 "EquivalentControl": d.u_hat if d else 0.0, "DeadZoneEstimate": d.d_hat if d else 0.0,
                 "CombinedError": d.e if d else 0.0, "LoopOverruns": min(self.overruns, 4095)})
-            fps, _ = self.rate.sample(self.clock())
+            fps, _ = self.rate.sample(now)
             jitter = self.pacer.last_lateness if self.pacer is not None else 0.0
             self._timing.append(ns, (jitter, float(self.overruns), fps, float(self.port.codec.stats.rejected)))
-        if k % self.heartbeat_every == 0:
+        if self.heartbeat_timer.due(k, now):
             self._heartbeat()
         self.steps_done = k + 1
 

@@ -38,7 +38,7 @@ from ..plant.model import Plant, PlantState
 from ..scenario import Scenario
 from ..telemetry.blueprint import PLANT, PLANT_SIGNALS
 from ..timing import Pacer, TimingStats
-from .port import EMPTY, BusPort, RateMeter
+from .port import EMPTY, BusPort, CycleTimer, RateMeter
 
 LOG = logging.getLogger(__name__)
 
@@ -75,8 +75,8 @@ class PlantNode:
         self.ratio = s.steps_per_control
         self.n_steps = int(round(cfg.duration_s / self.h))
         codec = port.codec
-        self.status_every = max(1, round(codec.cycle_time_s("PlantStatus") / self.h))
-        self.heartbeat_every = max(1, round(codec.cycle_time_s("PlantHeartbeat") / self.h))
+        self.status_timer = CycleTimer(codec.cycle_time_s("PlantStatus"), self.h, cfg.lockstep)
+        self.heartbeat_timer = CycleTimer(codec.cycle_time_s("PlantHeartbeat"), self.h, cfg.lockstep)
         choices = codec.message("PlantHeartbeat").get_signal_by_name("NodeState").choices
         self.state_value = {str(name): value for value, name in choices.items()}
 
@@ -206,7 +206,7 @@ class PlantNode:
         self.steps_done = step + 1
 
     def _periodic(self, step: int, now: float) -> None:
-        if step % self.status_every == 0:
+        if self.status_timer.due(step, now):
             plant = self.plant
             self.port.send("PlantStatus", {
                 "AppliedVoltage": self.u_applied, "DeadZoneTrue": plant.d_applied,
@@ -216,7 +216,7 @@ class PlantNode:
             self._timing.append(int(round(step * self.h * 1e9)), (
                 self._latency_last, jitter, float(self.deadline_misses), fps, load,
                 float(self.port.codec.stats.rejected)))
-        if step % self.heartbeat_every == 0:
+        if self.heartbeat_timer.due(step, now):
             self._heartbeat()
 
     def _heartbeat(self) -> None:

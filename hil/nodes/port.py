@@ -124,6 +124,30 @@ class RateMeter:
         return fps, load
 
 
+class CycleTimer:
+    """When a cyclic frame (status, heartbeat) is due.
+
+    In real time the node's steps are the wall clock, so the frame goes every ``cycle / step``
+    steps. In lockstep the simulation runs many times faster than the wall clock, while the DBC's
+    cycle times are bus time: the frame then goes every ``cycle`` seconds of wall-clock time, so
+    the bus load stays what the catalogue says and the loop is not slowed by frames nobody waits for.
+    """
+
+    def __init__(self, cycle_s: float, step_s: float, wall_clock: bool) -> None:
+        self.cycle_s = cycle_s
+        self.every = max(1, round(cycle_s / step_s))
+        self.wall_clock = wall_clock
+        self._next = None
+
+    def due(self, step: int, now: float) -> bool:
+        if not self.wall_clock:
+            return step % self.every == 0
+        if self._next is None or now >= self._next:
+            self._next = now + self.cycle_s
+            return True
+        return False
+
+
 class StopRequested(BaseException):
     """SIGTERM or SIGINT: leave the loop, report, exit.
 

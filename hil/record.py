@@ -33,6 +33,12 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
 COLUMN_NAMES = tuple(c[0] for c in COLUMNS)
 
 
+def rows_to_columns(rows: Iterable[tuple[float, ...]], names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Rows of floats (one tuple per step) as one array per column."""
+    data = np.asarray(list(rows), dtype=float).reshape(-1, len(names))
+    return {name: data[:, i].copy() for i, name in enumerate(names)}
+
+
 @dataclass
 class RunRecord:
     columns: dict[str, np.ndarray]
@@ -46,8 +52,7 @@ class RunRecord:
 
     @classmethod
     def from_rows(cls, rows: Iterable[tuple[float, ...]], label: str = "") -> RunRecord:
-        data = np.asarray(list(rows), dtype=float).reshape(-1, len(COLUMN_NAMES))
-        return cls({name: data[:, i].copy() for i, name in enumerate(COLUMN_NAMES)}, label)
+        return cls(rows_to_columns(rows, COLUMN_NAMES), label)
 
     def write_csv(self, path: str | Path) -> Path:
         path = Path(path)

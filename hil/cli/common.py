@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..argtypes import at_least_one, positive_float  # noqa: F401 - the subcommands import them from here
 from ..scenario import shipped_scenarios
 
 
@@ -17,16 +18,6 @@ def add_scenario_argument(parser: argparse.ArgumentParser, multiple: bool = Fals
                         + ("; repeat to run several" if multiple else ""), **kwargs)
     parser.add_argument("--duration", type=positive_float, metavar="S",
                         help="simulated seconds (default: the scenario's run.duration_s)")
-
-
-def positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return value
 
 
 def numbered_path(path: Path, label: str, several: bool) -> Path:

@@ -7,7 +7,7 @@ from ..nodes.controller import ControllerNode, ControllerNodeConfig
 from ..nodes.runner import add_node_arguments, run_node
 from ..scenario import load_scenario
 from ..telemetry import add_telemetry_arguments, telemetry_from_args
-from .common import add_scenario_argument, positive_float
+from .common import add_scenario_argument, at_least_one
 
 
 def add_subparser(subparsers) -> None:
@@ -19,11 +19,8 @@ def add_subparser(subparsers) -> None:
     add_bus_arguments(p)
     add_node_arguments(p)
     p.add_argument("--no-compensation", action="store_true", help="run without the fuzzy dead-zone compensation")
-    p.add_argument("--stale-after", type=int, default=4, metavar="N",
+    p.add_argument("--stale-after", type=at_least_one, default=4, metavar="N",
                    help="go to the fail-safe output after N control periods without a valid sensor frame (default 4)")
-    p.add_argument("--reply-timeout", type=positive_float, default=2.0, metavar="S",
-                   help="lockstep: fail when the other node is silent this long "
-                        "(default 2; five times that for the first frame)")
     add_telemetry_arguments(p)
     p.set_defaults(func=run)
 
@@ -31,10 +28,6 @@ def add_subparser(subparsers) -> None:
 def run(args) -> int:
     scenario = load_scenario(args.scenario)
     args.bus_config = bus_config_from_args(args)
-    if args.stale_after < 1:
-        from ..errors import HilError
-
-        raise HilError("--stale-after must be at least 1")
     cfg = ControllerNodeConfig(scenario=scenario, duration_s=args.duration or scenario.spec.run.duration_s,
                                lockstep=args.lockstep, compensation=False if args.no_compensation else None,
                                stale_after_periods=args.stale_after, busy_poll=args.busy_poll,

@@ -7,7 +7,7 @@ from ..nodes.plant import PlantNode, PlantNodeConfig
 from ..nodes.runner import add_node_arguments, run_node
 from ..scenario import load_scenario
 from ..telemetry import add_telemetry_arguments, telemetry_from_args
-from .common import add_scenario_argument, positive_float
+from .common import add_scenario_argument, at_least_one, positive_float
 
 
 def add_subparser(subparsers) -> None:
@@ -18,13 +18,10 @@ def add_subparser(subparsers) -> None:
     add_scenario_argument(p)
     add_bus_arguments(p)
     add_node_arguments(p)
-    p.add_argument("--watchdog-periods", type=int, default=4, metavar="N",
+    p.add_argument("--watchdog-periods", type=at_least_one, default=4, metavar="N",
                    help="close the valve (0 V) after N control periods without a valid command (default 4)")
     p.add_argument("--command-wait", type=positive_float, default=0.9e-3, metavar="S",
                    help="how long a control-boundary step waits for its command, real time (default 0.0009)")
-    p.add_argument("--reply-timeout", type=positive_float, default=2.0, metavar="S",
-                   help="lockstep: fail when the other node is silent this long "
-                        "(default 2; five times that for the first frame)")
     add_telemetry_arguments(p)
     p.set_defaults(func=run)
 
@@ -32,10 +29,6 @@ def add_subparser(subparsers) -> None:
 def run(args) -> int:
     scenario = load_scenario(args.scenario)
     args.bus_config = bus_config_from_args(args)
-    if args.watchdog_periods < 1:
-        from ..errors import HilError
-
-        raise HilError("--watchdog-periods must be at least 1")
     cfg = PlantNodeConfig(scenario=scenario, duration_s=args.duration or scenario.spec.run.duration_s,
                           lockstep=args.lockstep, watchdog_periods=args.watchdog_periods,
                           command_wait_s=args.command_wait, busy_poll=args.busy_poll,

@@ -24,6 +24,7 @@ import numpy as np
 from firmware_sim.app import BOOTING, FAILSAFE, STOPPED, FirmwareApp, FirmwareConfig
 
 from ..errors import NodeFailure
+from ..record import rows_to_columns
 from ..scenario import Scenario
 from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS
 from ..timing import Pacer, TimingStats
@@ -226,8 +227,7 @@ class ControllerNode:
     # ------------------------------------------------------------------ results
 
     def record(self) -> dict[str, np.ndarray]:
-        data = np.asarray(self.rows, dtype=float).reshape(-1, len(RECORD_COLUMNS))
-        return {name: data[:, i] for i, name in enumerate(RECORD_COLUMNS)}
+        return rows_to_columns(self.rows, RECORD_COLUMNS)
 
     def report(self) -> dict:
         pacer = self.pacer

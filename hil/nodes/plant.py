@@ -35,6 +35,7 @@ from firmware_sim.app import BOOTING, FAILSAFE, RUNNING, STOPPED
 
 from ..errors import NodeFailure
 from ..plant.model import Plant, PlantState
+from ..record import rows_to_columns
 from ..scenario import Scenario
 from ..telemetry.blueprint import PLANT, PLANT_SIGNALS
 from ..timing import Pacer, TimingStats
@@ -321,8 +322,7 @@ class PlantNode:
     # ------------------------------------------------------------------ results
 
     def record(self) -> dict[str, np.ndarray]:
-        data = np.asarray(self.rows, dtype=float).reshape(-1, len(RECORD_COLUMNS))
-        return {name: data[:, i] for i, name in enumerate(RECORD_COLUMNS)}
+        return rows_to_columns(self.rows, RECORD_COLUMNS)
 
     def report(self) -> dict:
         pacer = self.pacer

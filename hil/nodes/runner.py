@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..argtypes import positive_float
 from ..bus.codec import Codec
 from ..bus.config import open_bus
 from ..errors import HilError, NodeFailure
@@ -114,6 +115,9 @@ def add_node_arguments(p) -> None:
                    help="try SCHED_FIFO for the loop (when permitted; never required)")
     p.add_argument("--busy-poll", action="store_true",
                    help="spin on the bus instead of sleeping while waiting (lower latency, one busy core)")
+    p.add_argument("--reply-timeout", type=positive_float, default=2.0, metavar="S",
+                   help="lockstep: fail when the other node is silent this long "
+                        "(default 2; five times that for the first frame)")
     p.add_argument("--report", type=Path, metavar="PATH.json", help="write the node's summary here at exit")
     p.add_argument("--record", type=Path, metavar="PATH.npz", help="write the node's per-step record here at exit")
     # Internal: used by `hil demo` to start both nodes on one time grid and to avoid orphans.

@@ -16,7 +16,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 from .errors import HilError  # noqa: E402
 from .record import RunRecord  # noqa: E402
 
-PANELS = ("tracking", "control", "error", "deadzone")
+PANEL_FILES = {  # title -> file suffix
+    "Tracking performance": "tracking",
+    "Control voltage": "control",
+    "Tracking error": "error",
+    "Convergence of d_hat(u_hat) to d(u)": "deadzone",
+}
+PANELS = tuple(PANEL_FILES.values())
 
 
 def _slug(label: str) -> str:
@@ -33,9 +39,15 @@ def write_plots(records: list[RunRecord], out_dir: str | Path, name: str | None 
     name = name or _slug(records[0].label)
     paths = []
 
-    def save(fig, panel):
-        path = out / f"{name}-{panel}.png"
+    def panel(title, ylabel, draw):
+        """One figure: ``draw(ax)`` adds the lines; labels, legend, grid and the file are shared."""
+        fig, ax = plt.subplots(figsize=(7, 4))
+        draw(ax)
+        ax.set(xlabel="t [s]", ylabel=ylabel, title=title)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
         fig.tight_layout()
+        path = out / f"{name}-{PANEL_FILES[title]}.png"
         try:
             fig.savefig(path, dpi=110)
         except OSError as exc:
@@ -44,37 +56,26 @@ def write_plots(records: list[RunRecord], out_dir: str | Path, name: str | None 
             plt.close(fig)
         paths.append(path)
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot(records[0]["t"], records[0]["x_d"], "k--", lw=1.2, label="x_d")
-    for r in records:
-        ax.plot(r["t"], r["x"], lw=1, label=f"x: {r.label}")
-    ax.set(xlabel="t [s]", ylabel="position [m]", title="Tracking performance")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    save(fig, "tracking")
+    def tracking(ax):
+        ax.plot(records[0]["t"], records[0]["x_d"], "k--", lw=1.2, label="x_d")
+        for r in records:
+            ax.plot(r["t"], r["x"], lw=1, label=f"x: {r.label}")
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for r in records:
-        ax.plot(r["t"], r["u"], lw=0.8, label=r.label)
-    ax.set(xlabel="t [s]", ylabel="u [V]", title="Control voltage")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    save(fig, "control")
+    def control(ax):
+        for r in records:
+            ax.plot(r["t"], r["u"], lw=0.8, label=r.label)
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for r in records:
-        ax.plot(r["t"], (r["x"] - r["x_d"]) * 1e3, lw=0.8, label=r.label)
-    ax.set(xlabel="t [s]", ylabel="x - x_d [mm]", title="Tracking error")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    save(fig, "error")
+    def error(ax):
+        for r in records:
+            ax.plot(r["t"], (r["x"] - r["x_d"]) * 1e3, lw=0.8, label=r.label)
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    r = records[0]
-    ax.plot(r["t"], r["d"], "k", lw=1.2, label="d(u) (true)")
-    ax.plot(r["t"], r["d_hat"], lw=0.9, label=f"d_hat: {r.label}")
-    ax.set(xlabel="t [s]", ylabel="[V]", title="Convergence of d_hat(u_hat) to d(u)")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    save(fig, "deadzone")
+    def deadzone(ax):
+        r = records[0]
+        ax.plot(r["t"], r["d"], "k", lw=1.2, label="d(u) (true)")
+        ax.plot(r["t"], r["d_hat"], lw=0.9, label=f"d_hat: {r.label}")
+
+    panel("Tracking performance", "position [m]", tracking)
+    panel("Control voltage", "u [V]", control)
+    panel("Tracking error", "x - x_d [mm]", error)
+    panel("Convergence of d_hat(u_hat) to d(u)", "[V]", deadzone)
     return paths

@@ -28,11 +28,10 @@ from ..record import rows_to_columns
 from ..scenario import Scenario
 from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS
 from ..timing import Pacer, TimingStats
-from .port import EMPTY, BusPort, CycleTimer, RateMeter
+from .port import BusPort, CycleTimer, RateMeter
 
 LOG = logging.getLogger(__name__)
 
-BUSY_POLL_S = 300e-6  # with busy_poll: spin this long on the socket before sleeping in select
 
 RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "x_d", "u", "u_hat", "d_hat", "e", "sensor_counter", "fresh")
 
@@ -103,23 +102,11 @@ class ControllerNode:
         return False
 
     def _drain(self) -> None:
-        while (decoded := self.port.poll(0.0)) is not EMPTY:
-            if decoded:
-                self._handle(decoded)
+        self.port.drain(self._handle)
 
     def _wait_sample(self, deadline: float) -> bool:
-        port, clock = self.port, self.clock
-        # Busy polling spins only briefly, then sleeps in select: fast when the answer is quick,
-        # and it yields the core when the other node is not running (2 cores, other load).
-        spin_until = clock() + BUSY_POLL_S if self.cfg.busy_poll else 0.0
-        while True:
-            now = clock()
-            remaining = deadline - now
-            if remaining <= 0:
-                return False
-            decoded = port.poll(0.0 if now < spin_until else remaining)
-            if decoded and self._handle(decoded):
-                return True
+        """Receive until a sensor sample arrives or ``deadline``; True if one came."""
+        return self.port.wait_for(self._handle, deadline, self.cfg.busy_poll)
 
     # ------------------------------------------------------------------ one period
 

@@ -39,11 +39,10 @@ from ..record import rows_to_columns
 from ..scenario import Scenario
 from ..telemetry.blueprint import PLANT, PLANT_SIGNALS
 from ..timing import Pacer, TimingStats
-from .port import EMPTY, BusPort, CycleTimer, RateMeter
+from .port import BusPort, CycleTimer, RateMeter
 
 LOG = logging.getLogger(__name__)
 
-BUSY_POLL_S = 300e-6  # with busy_poll: spin this long on the socket before sleeping in select
 
 # Columns of the plant's per-step record.
 RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "u", "d", "p_s", "p_l", "fresh_command")
@@ -129,25 +128,13 @@ class PlantNode:
 
     def _wait_command(self, step: int, expect: int, deadline: float) -> bool:
         """Receive until the command echoing ``expect`` arrives or ``deadline``; True if it came."""
-        port, clock = self.port, self.clock
-        # Busy polling spins only briefly, then sleeps in select: fast when the answer is quick,
-        # and it yields the core when the other node is not running (2 cores, other load).
-        spin_until = clock() + BUSY_POLL_S if self.cfg.busy_poll else 0.0
-        while True:
-            now = clock()
-            remaining = deadline - now
-            if remaining <= 0:
-                return False
-            decoded = port.poll(0.0 if now < spin_until else remaining)
-            if decoded and self._handle(decoded, step, clock(), expect):
-                return True
+        clock = self.clock
+        return self.port.wait_for(lambda d: self._handle(d, step, clock(), expect), deadline, self.cfg.busy_poll)
 
     def _drain(self, step: int) -> None:
         """Take in everything already received, without waiting."""
-        port, clock = self.port, self.clock
-        while (decoded := port.poll(0.0)) is not EMPTY:
-            if decoded is not None:
-                self._handle(decoded, step, clock(), None)
+        clock = self.clock
+        self.port.drain(lambda d: self._handle(d, step, clock(), None))
 
     def _publish_sensors(self, step: int, now: float) -> int | None:
         x, v, a = self.plant.sensors()

@@ -20,6 +20,7 @@ from ..bus.codec import Codec
 LOG = logging.getLogger(__name__)
 
 EMPTY = False  # poll() found no frame at all (None: a frame came but was not accepted)
+BUSY_POLL_S = 300e-6  # with busy polling: spin this long on the socket before sleeping in select
 
 
 class BusPort:
@@ -81,6 +82,29 @@ class BusPort:
             name = decoded[0]
             self.received[name] = self.received.get(name, 0) + 1
         return decoded
+
+    def drain(self, handle: Callable[[tuple[str, dict]], object]) -> None:
+        """Hand every frame already received and accepted to ``handle``, without waiting."""
+        while (decoded := self.poll(0.0)) is not EMPTY:
+            if decoded is not None:
+                handle(decoded)
+
+    def wait_for(self, handle: Callable[[tuple[str, dict]], bool], deadline: float, busy_poll: bool) -> bool:
+        """Hand accepted frames to ``handle`` until it returns True (True) or ``deadline`` passes (False).
+
+        Busy polling spins only briefly, then sleeps in select: fast when the answer is quick, and
+        it yields the core when the other node is not running (2 cores, other load).
+        """
+        clock = self.clock
+        spin_until = clock() + BUSY_POLL_S if busy_poll else 0.0
+        while True:
+            now = clock()
+            remaining = deadline - now
+            if remaining <= 0:
+                return False
+            decoded = self.poll(0.0 if now < spin_until else remaining)
+            if decoded and handle(decoded):
+                return True
 
     def summary(self) -> dict:
         stats = self.codec.stats.as_dict()

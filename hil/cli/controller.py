@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from ..bus.config import add_bus_arguments, bus_config_from_args
+from ..bus.config import add_bus_arguments
 from ..nodes.controller import ControllerNode, ControllerNodeConfig
-from ..nodes.runner import add_node_arguments, run_node
+from ..nodes.runner import add_node_arguments, common_config, run_node
 from ..scenario import load_scenario
-from ..telemetry import add_telemetry_arguments, telemetry_from_args
+from ..telemetry import add_telemetry_arguments
 from .common import add_scenario_argument, at_least_one
 
 
@@ -26,11 +26,7 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args) -> int:
-    scenario = load_scenario(args.scenario)
-    args.bus_config = bus_config_from_args(args)
-    cfg = ControllerNodeConfig(scenario=scenario, duration_s=args.duration or scenario.spec.run.duration_s,
-                               lockstep=args.lockstep, compensation=False if args.no_compensation else None,
-                               stale_after_periods=args.stale_after, busy_poll=args.busy_poll,
-                               reply_timeout_s=args.reply_timeout, start_wait_s=5 * args.reply_timeout)
-    tel = telemetry_from_args("controller", args)
-    return run_node("controller", args, lambda port: ControllerNode(cfg, port, tel), tel)
+    cfg = ControllerNodeConfig(**common_config(args, load_scenario(args.scenario)),
+                               compensation=False if args.no_compensation else None,
+                               stale_after_periods=args.stale_after)
+    return run_node("controller", args, lambda port, tel: ControllerNode(cfg, port, tel))

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from ..bus.config import add_bus_arguments, bus_config_from_args
+from ..bus.config import add_bus_arguments
 from ..nodes.plant import PlantNode, PlantNodeConfig
-from ..nodes.runner import add_node_arguments, run_node
+from ..nodes.runner import add_node_arguments, common_config, run_node
 from ..scenario import load_scenario
-from ..telemetry import add_telemetry_arguments, telemetry_from_args
+from ..telemetry import add_telemetry_arguments
 from .common import add_scenario_argument, at_least_one, positive_float
 
 
@@ -27,11 +27,6 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args) -> int:
-    scenario = load_scenario(args.scenario)
-    args.bus_config = bus_config_from_args(args)
-    cfg = PlantNodeConfig(scenario=scenario, duration_s=args.duration or scenario.spec.run.duration_s,
-                          lockstep=args.lockstep, watchdog_periods=args.watchdog_periods,
-                          command_wait_s=args.command_wait, busy_poll=args.busy_poll,
-                          reply_timeout_s=args.reply_timeout, start_wait_s=5 * args.reply_timeout)
-    tel = telemetry_from_args("plant", args)
-    return run_node("plant", args, lambda port: PlantNode(cfg, port, tel), tel)
+    cfg = PlantNodeConfig(**common_config(args, load_scenario(args.scenario)),
+                          watchdog_periods=args.watchdog_periods, command_wait_s=args.command_wait)
+    return run_node("plant", args, lambda port, tel: PlantNode(cfg, port, tel))

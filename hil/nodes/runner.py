@@ -19,8 +19,9 @@ import numpy as np
 
 from ..argtypes import positive_float
 from ..bus.codec import Codec
-from ..bus.config import open_bus
+from ..bus.config import bus_config_from_args, open_bus
 from ..errors import HilError, NodeFailure
+from ..telemetry import telemetry_from_args
 from ..timing import try_realtime_priority
 from .port import BusPort, StopRequested, install_stop_handlers
 
@@ -63,8 +64,17 @@ def _write(path: Path | None, write) -> None:
         raise HilError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
-def run_node(kind: str, args, make_node, telemetry) -> int:
-    """Run one node process; ``make_node(port)`` builds it. Returns the exit status."""
+def common_config(args, scenario) -> dict:
+    """The node-config fields both nodes take from the shared command-line options."""
+    return dict(scenario=scenario, duration_s=args.duration or scenario.spec.run.duration_s,
+                lockstep=args.lockstep, busy_poll=args.busy_poll,
+                reply_timeout_s=args.reply_timeout, start_wait_s=5 * args.reply_timeout)
+
+
+def run_node(kind: str, args, make_node) -> int:
+    """Run one node process; ``make_node(port, telemetry)`` builds it. Returns the exit status."""
+    args.bus_config = bus_config_from_args(args)  # a refused or malformed bus fails before anything opens
+    telemetry = telemetry_from_args(kind, args)
     try:
         install_stop_handlers()
         if args.parent_pid:
@@ -79,7 +89,7 @@ def run_node(kind: str, args, make_node, telemetry) -> int:
     status, error = 0, None
     node = None
     try:
-        node = make_node(port)
+        node = make_node(port, telemetry)
         if args.realtime_priority:
             try_realtime_priority()
         if args.sync_stdin:

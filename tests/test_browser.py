@@ -61,8 +61,13 @@ def test_paper_panels_show_data(screenshot):
     bands = np.linspace(int(h * 0.05), int(h * 0.82), 5).astype(int)
     counts = [int(chromatic[a:b, x0:x1].sum()) for a, b in zip(bands[:-1], bands[1:], strict=True)]
     assert all(c > 300 for c in counts), f"coloured pixels per paper panel: {counts}"
-    # The series colours of the blueprint are there: x_d orange, tracking error red, d_hat green.
+    # The series colours of the blueprint are there: x (blue) over x_d (orange), which it hides
+    # wherever tracking is good, so the two count together; tracking error red; d_hat green.
     region = img[:, x0:x1]
-    for name, rgb in {"orange": (255, 127, 14), "red": (214, 39, 40), "green": (44, 160, 44)}.items():
-        n = int((np.abs(region - np.array(rgb)).max(axis=2) <= 30).sum())
+
+    def pixels(*colours: tuple[int, int, int]) -> int:
+        return sum(int((np.abs(region - np.array(rgb)).max(axis=2) <= 30).sum()) for rgb in colours)
+
+    for name, n in {"x and x_d": pixels((31, 119, 180), (255, 127, 14)), "x - x_d": pixels((214, 39, 40)),
+                    "d_hat": pixels((44, 160, 44))}.items():
         assert n > 100, f"{name} series pixels: {n}"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import time
@@ -99,8 +100,35 @@ def test_lockstep_plant_alone_fails_clearly():
     print(run)
     assert run.returncode == 1
     assert run.stderr.startswith("error: ")
-    assert "no command" in run.stderr and "not answering" in run.stderr
+    assert "no controller heartbeat" in run.stderr and "not answering" in run.stderr
     assert "Traceback" not in run.stderr
+
+
+@pytest.mark.parametrize("first", ["plant", "controller"])
+def test_lockstep_nodes_started_by_hand_in_either_order(first, tmp_path):
+    """Without hil demo's start signal: the plant sends its first sample only once it hears the
+    controller's heartbeat, so the node started second, a second later, finds the run waiting."""
+    port = fresh_port()
+    second = "controller" if first == "plant" else "plant"
+    procs = {}
+    try:
+        for kind in (first, second):
+            out = open(tmp_path / f"{kind}.err", "w")  # noqa: SIM115 - closed with the process
+            procs[kind] = (start_hil([kind, "--lockstep", "--duration", 0.5, *bus_args(port), *RERUN_OFF,
+                                      "--report", tmp_path / f"{kind}.json"], out, out), out)
+            if kind == first:
+                time.sleep(1.0)
+        for kind, (proc, out) in procs.items():
+            assert proc.wait(60) == 0, (tmp_path / f"{kind}.err").read_text()
+            out.close()
+    finally:
+        for proc, _ in procs.values():
+            kill_group(proc)
+    plant = json.loads((tmp_path / "plant.json").read_text())
+    controller = json.loads((tmp_path / "controller.json").read_text())
+    assert plant["steps"] == 400 and controller["steps"] == 200
+    assert plant["bus"]["received"]["ValveCommand"] == 200
+    assert plant["bus"]["rejected_total"] == 0 and controller["bus"]["rejected_total"] == 0
 
 
 @pytest.mark.parametrize("spec, expected", [

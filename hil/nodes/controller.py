@@ -201,15 +201,35 @@ class ControllerNode:
     def _run_lockstep(self) -> None:
         cfg, clock = self.cfg, self.clock
         k = 0
-        timeout = cfg.start_wait_s
+        if self.n_steps > 0:
+            self._await_first_sample(cfg.start_wait_s)
         while k < self.n_steps:
-            self._fresh = False
-            if not self._wait_sample(clock() + timeout):
-                raise NodeFailure(f"lockstep: no sensor frame for {timeout:g} s after control step {k}: "
-                                  "the plant is not publishing on this bus")
-            timeout = cfg.reply_timeout_s
+            if k > 0:
+                self._fresh = False
+                if not self._wait_sample(clock() + cfg.reply_timeout_s):
+                    raise NodeFailure(f"lockstep: no sensor frame for {cfg.reply_timeout_s:g} s after control "
+                                      f"step {k}: the plant is not publishing on this bus")
             self._control(k, True)
             k += 1
+
+    def _await_first_sample(self, timeout: float) -> None:
+        """Lockstep start: heartbeat (Booting) every cycle until the plant's first sample.
+
+        The plant sends its first sample only once it has heard this heartbeat, so the two nodes
+        can be started in either order.
+        """
+        clock = self.clock
+        end = clock() + timeout
+        cycle = self.heartbeat_timer.cycle_s
+        self._fresh = False
+        while True:
+            self._heartbeat()
+            now = clock()
+            if now >= end:
+                raise NodeFailure(f"lockstep: no sensor frame within {timeout:g} s: "
+                                  "the plant is not publishing on this bus")
+            if self._wait_sample(min(end, now + cycle)):
+                return
 
     # ------------------------------------------------------------------ results
 

@@ -283,17 +283,16 @@ class PlantNode:
         clock = self.clock
         ratio = self.ratio
         step = 0
-        timeout = cfg.start_wait_s
+        self._await_controller(cfg.start_wait_s)
         counter = self._publish_sensors(step, clock())
         while step < self.n_steps:
             if counter is None:
                 raise NodeFailure(f"plant: cannot send the sensor frame of step {step}")
-            if not self._wait_command(step, counter, clock() + timeout):
+            if not self._wait_command(step, counter, clock() + cfg.reply_timeout_s):
                 k = step // ratio
                 raise NodeFailure(
                     f"lockstep: no command for control step {k} (t = {k * self.h * ratio:.4f} s) within "
-                    f"{timeout:g} s: the controller is not answering on this bus")
-            timeout = cfg.reply_timeout_s
+                    f"{cfg.reply_timeout_s:g} s: the controller is not answering on this bus")
             first = step
             for _ in range(min(ratio, self.n_steps - step)):
                 self._watchdog(step, step * self.h, clock())
@@ -305,6 +304,29 @@ class PlantNode:
                 counter = self._publish_sensors(step, clock())
             for j in range(first, step):
                 self._periodic(j, clock())
+
+    def _await_controller(self, timeout: float) -> None:
+        """Lockstep start: heartbeat (Booting) until the controller's heartbeat is heard.
+
+        A lockstep sample is sent once; it must not go out before the controller listens, which
+        two nodes started by hand, in either order, cannot otherwise know.
+        """
+        clock = self.clock
+        end = clock() + timeout
+        cycle = self.heartbeat_timer.cycle_s
+
+        def heard(decoded) -> bool:
+            self._handle(decoded, 0, clock(), None)
+            return decoded[0] == "ControllerHeartbeat"
+
+        while True:
+            self._heartbeat()
+            now = clock()
+            if now >= end:
+                raise NodeFailure(f"lockstep: no controller heartbeat within {timeout:g} s: "
+                                  "the controller is not answering on this bus")
+            if self.port.wait_for(heard, min(end, now + cycle), busy_poll=False):
+                return
 
     # ------------------------------------------------------------------ results
 

@@ -131,6 +131,13 @@ class Pacer:
     Lateness (wake-up time minus the deadline waited for) is recorded into :attr:`stats`; after a
     stall it is the full stall, measured from the first missed deadline.
 
+    ``warm``, if given, is called over and over during the spin instead of just reading the clock,
+    as long as another call fits before the deadline (one and a half times the last call's
+    duration). A node passes the rehearsal of its hot path: on this VM, code that runs right
+    after a 2 ms sleep takes 2 to 3 times as long as the same code run warm (caches and branch
+    predictors have gone cold), and rehearsing it in the last few hundred microseconds brings
+    the work after the deadline back to nearly its warm cost.
+
     ``clock`` and ``sleep`` can be replaced, e.g. by a fake clock in tests.
     """
 
@@ -142,6 +149,7 @@ class Pacer:
         start: float | None = None,
         sleep: Callable[[float], object] = time.sleep,
         stats: TimingStats | None = None,
+        warm: Callable[[], object] | None = None,
     ) -> None:
         if not period_s > 0:
             raise ValueError(f"period must be positive, got {period_s}")
@@ -157,6 +165,11 @@ class Pacer:
         self.stats = stats if stats is not None else TimingStats()
         #: lateness of the last wake-up, seconds
         self.last_lateness = 0.0
+        self.warm = warm
+        #: duration of the last ``warm`` call, seconds (what the next call is expected to take)
+        self.warm_cost = 0.0
+        #: ``warm`` calls made
+        self.warm_calls = 0
 
     def deadline(self, tick: int) -> float:
         """Clock time of grid point ``tick``."""
@@ -176,8 +189,24 @@ class Pacer:
         if remaining > self.spin_s:
             self._sleep(remaining - self.spin_s)
             now = clock()
-        while now < deadline:
-            now = clock()
+        warm = self.warm
+        if warm is None:
+            while now < deadline:
+                now = clock()
+        else:
+            # A call that once took long (a burst of frames drained) must not stop the warm-up
+            # for good: expect at most a third of the spin.
+            cost = min(self.warm_cost, self.spin_s / 3)
+            while now < deadline:
+                if deadline - now > 1.5 * cost + 10e-6:
+                    warm()
+                    t = clock()
+                    cost = t - now
+                    self.warm_calls += 1
+                    now = t
+                else:
+                    now = clock()
+            self.warm_cost = cost
         late = now - deadline
         skipped = 0
         if late >= self.period_s:

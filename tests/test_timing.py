@@ -244,3 +244,35 @@ def test_stats_resolve_sub_microsecond_lateness():
     s.add(40e-6)
     assert s.percentile(0.5) == pytest.approx(80e-9, rel=0.015)
     assert s.percentile(1.0) == pytest.approx(40e-6)
+
+
+def test_warm_runs_in_the_spin_and_never_makes_the_wake_late():
+    clk, p = make(period=0.0025, spin=3e-4)
+    calls = []
+
+    def warm():
+        calls.append(clk.t)
+        clk.stall(40e-6)  # a rehearsal of the node's hot path takes 40 µs
+
+    p.warm = warm
+    for k in range(1, 51):
+        before = len(calls)
+        p.wait()
+        deadline = p.deadline(k)
+        made = calls[before:]
+        # several rehearsals per period, all inside the spin window, none past the deadline
+        assert 4 <= len(made) <= 7
+        assert all(deadline - 3e-4 - 1e-5 <= t < deadline for t in made)
+        assert clk.t - deadline < 1e-5  # not late because of the rehearsals
+    assert p.warm_calls == len(calls)
+    assert p.missed == 0
+
+
+def test_one_long_warm_call_does_not_stop_the_warm_up():
+    clk, p = make(period=0.0025, spin=3e-4)
+    durations = iter([250e-6] + [30e-6] * 1000)
+    p.warm = lambda: clk.stall(next(durations))
+    p.wait()
+    first = p.warm_calls
+    p.wait()
+    assert first >= 1 and p.warm_calls - first >= 4

@@ -15,6 +15,7 @@ the step index times the control period, so the run is deterministic.
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 from dataclasses import dataclass
@@ -23,6 +24,7 @@ import numpy as np
 
 from firmware_sim.app import BOOTING, FAILSAFE, STOPPED, FirmwareApp, FirmwareConfig
 
+from ..bus.codec import Codec
 from ..errors import NodeFailure
 from ..record import rows_to_columns
 from ..scenario import Scenario
@@ -54,6 +56,8 @@ class ControllerNodeConfig:
     reply_timeout_s: float = 2.0  # lockstep: sensor frames silent this long means the plant is gone
     start_wait_s: float = 10.0
     busy_poll: bool = False
+    rehearse: bool = True  # real time: rehearse the period's hot path while the pacer spins
+    spin_s: float = 0.5e-3  # real time: how long before the period the pacer stops sleeping
 
 
 class ControllerNode:
@@ -83,8 +87,9 @@ class ControllerNode:
         self.rate = RateMeter(port, codec.bitrate)
         self.state_changes: list[tuple[float, str]] = [(0.0, BOOTING)]
         self._reported_state = BOOTING
-        self._fresh = False
+        self._fresh = False  # a sample arrived since the last period's command
         self._sample_stamp = 0.0
+        self._last_sensors = {"Position": 0.0, "Velocity": 0.0, "Acceleration": 0.0}
         self._main = telemetry.group(CONTROLLER, CONTROLLER_SIGNALS[:6])
         self._timing = telemetry.group(CONTROLLER, CONTROLLER_SIGNALS[6:])
 
@@ -94,6 +99,7 @@ class ControllerNode:
         name, sig = decoded
         if name == "PlantSensors":
             self.app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], int(sig["E2E_Counter"]))
+            self._last_sensors = sig
             self._fresh = True
             self._sample_stamp = self.port.last_timestamp
             return True
@@ -103,6 +109,34 @@ class ControllerNode:
 
     def _drain(self) -> None:
         self.port.drain(self._handle)
+
+    def _rehearsal(self):
+        """What the pacer runs while it spins before a period (see :class:`~hil.timing.Pacer`).
+
+        First the frames already here (the mid-period sample, own echoes, status frames) are
+        taken in, for real, so that the period starts with an empty queue. Then the period's hot
+        path runs on scratch copies: the newest sample through a scratch plant codec and a scratch
+        controller codec, a copy of the firmware (its state is immutable, so the copy shares
+        nothing that the real one changes), and the command's encoding. Nothing is sent.
+        """
+        db = self.port.codec.db
+        plant_side, own_side = Codec("Plant", db=db), Codec("Controller", db=db)
+        signals = ("Position", "Velocity", "Acceleration")
+
+        def rehearse() -> None:
+            self._drain()
+            sample = self._last_sensors
+            frame = plant_side.encode("PlantSensors", {k: sample[k] for k in signals})
+            own_side.reset_sequence()
+            decoded = own_side.decode(frame) if frame is not None else None
+            app = copy.copy(self.app)
+            if decoded is not None:
+                sig = decoded[1]
+                app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], int(sig["E2E_Counter"]))
+            cmd = app.update(self.steps_done * self.T)
+            own_side.encode("ValveCommand", {"ValveVoltage": cmd.u, "SensorCounter": cmd.sensor_counter})
+
+        return rehearse
 
     def _wait_sample(self, deadline: float) -> bool:
         """Receive until a sensor sample arrives or ``deadline``; True if one came."""
@@ -171,7 +205,8 @@ class ControllerNode:
         cfg, clock = self.cfg, self.clock
         start = cfg.epoch if cfg.epoch is not None else clock() + 0.05
         lead = cfg.drain_lead_s
-        self.pacer = pacer = Pacer(self.T, start=start - self.T - lead, clock=clock)
+        self.pacer = pacer = Pacer(self.T, spin_s=cfg.spin_s, start=start - self.T - lead, clock=clock,
+                                   warm=self._rehearsal() if cfg.rehearse else None)
         wall_offset = time.time() - clock()  # python-can stamps frames on the time.time() scale
         k = 0
         while k < self.n_steps:
@@ -183,7 +218,6 @@ class ControllerNode:
                     break
             period_start = pacer.deadline(pacer.tick) + lead
             woke = clock()
-            self._fresh = False
             self._drain()
             this_period = self._fresh and self._sample_stamp >= period_start + wall_offset - cfg.sample_max_age_s
             waited = 0.0
@@ -193,6 +227,7 @@ class ControllerNode:
                     self.late_samples += 1
                 waited = clock() - wait_start
             self._control(k, self._fresh)
+            self._fresh = False
             self.work.add(clock() - woke - waited)
             if clock() > pacer.deadline(pacer.tick + 1) + lead:
                 self.overruns += 1

@@ -25,6 +25,7 @@ command.
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 from dataclasses import dataclass
@@ -33,6 +34,7 @@ import numpy as np
 
 from firmware_sim.app import BOOTING, FAILSAFE, RUNNING, STOPPED
 
+from ..bus.codec import Codec
 from ..errors import NodeFailure
 from ..plant.model import Plant, PlantState
 from ..record import rows_to_columns
@@ -59,6 +61,8 @@ class PlantNodeConfig:
     reply_timeout_s: float = 2.0  # lockstep: a controller silent this long has failed
     busy_poll: bool = False  # spin on the socket instead of sleeping in select (lockstep speed)
     start_wait_s: float = 10.0  # lockstep: how long to wait for the controller's first reply
+    rehearse: bool = True  # real time: rehearse the step's hot path while the pacer spins
+    spin_s: float = 0.5e-3  # real time: how long before a step the pacer stops sleeping
 
 
 class PlantNode:
@@ -97,6 +101,7 @@ class PlantNode:
         self.state_changes: list[tuple[float, str]] = [(0.0, BOOTING)]
         self.latency = TimingStats()
         self.work = TimingStats()  # real time: busy time of a step, waiting for the command excluded
+        self.step_time = TimingStats()  # lockstep: wall time of a control step, sample to sample
         self.pacer: Pacer | None = None
         self.controller_state = None
         self.rows: list[tuple] = []
@@ -135,6 +140,29 @@ class PlantNode:
         """Take in everything already received, without waiting."""
         clock = self.clock
         self.port.drain(lambda d: self._handle(d, step, clock(), None))
+
+    def _rehearsal(self):
+        """What the pacer runs while it spins before a step (see :class:`~hil.timing.Pacer`).
+
+        First the frames already here are taken in, for real. Then the step's hot path runs on
+        scratch copies: the sensor frame's encoding, a command through a scratch controller codec
+        and this node's decoding, and one RK4 step of a copy of the plant. Nothing is sent.
+        """
+        db = self.port.codec.db
+        own_side, controller_side = Codec("Plant", db=db), Codec("Controller", db=db)
+
+        def rehearse() -> None:
+            self._drain(self.steps_done)
+            plant = copy.copy(self.plant)
+            x, v, a = plant.sensors()
+            own_side.encode("PlantSensors", {"Position": x, "Velocity": v, "Acceleration": a})
+            frame = controller_side.encode("ValveCommand", {"ValveVoltage": self.u_command, "SensorCounter": 0})
+            own_side.reset_sequence()
+            if frame is not None:
+                own_side.decode(frame)
+            plant.advance(self.u_applied, 1)
+
+        return rehearse
 
     def _publish_sensors(self, step: int, now: float) -> int | None:
         x, v, a = self.plant.sensors()
@@ -236,7 +264,8 @@ class PlantNode:
         clock = self.clock
         start = cfg.epoch if cfg.epoch is not None else clock() + 0.05
         # The pacer's first wait returns at grid point 1; start one period early so step 0 is at `start`.
-        self.pacer = pacer = Pacer(self.h, start=start - self.h, clock=clock)
+        self.pacer = pacer = Pacer(self.h, spin_s=cfg.spin_s, start=start - self.h, clock=clock,
+                                   warm=self._rehearsal() if cfg.rehearse else None)
         ratio = self.ratio
         step = 0
         while step < self.n_steps:
@@ -257,7 +286,6 @@ class PlantNode:
             tick_start = clock()
             t = step * self.h
             counter = self._publish_sensors(step, tick_start)
-            self.fresh = False
             waited = 0.0
             if step % ratio == 0 and counter is not None:
                 wait_start = clock()
@@ -273,6 +301,7 @@ class PlantNode:
             now = clock()
             self._watchdog(step, t, now)
             self._integrate(step, self.fresh)
+            self.fresh = False  # a command arriving from here on is new for the next step
             self._periodic(step, now)
             # The step's own work, without the wait for the command: what telemetry could slow down.
             self.work.add(clock() - tick_start - waited)
@@ -284,7 +313,8 @@ class PlantNode:
         ratio = self.ratio
         step = 0
         self._await_controller(cfg.start_wait_s)
-        counter = self._publish_sensors(step, clock())
+        self.loop_start = last_publish = clock()  # the loop proper: from the first sample
+        counter = self._publish_sensors(step, last_publish)
         while step < self.n_steps:
             if counter is None:
                 raise NodeFailure(f"plant: cannot send the sensor frame of step {step}")
@@ -301,7 +331,10 @@ class PlantNode:
             self.fresh = False
             # The next sample goes out before the bookkeeping: the controller works meanwhile.
             if step < self.n_steps:
-                counter = self._publish_sensors(step, clock())
+                now = clock()
+                counter = self._publish_sensors(step, now)
+                self.step_time.add(now - last_publish)
+                last_publish = now
             for j in range(first, step):
                 self._periodic(j, clock())
 
@@ -349,6 +382,7 @@ class PlantNode:
             "stale_sample_commands": self.stale_sample_commands,
             "latency_s": self.latency.summary(),
             "work_s": self.work.summary(),
+            "lockstep_step_s": self.step_time.summary() if self.cfg.lockstep else None,
             "jitter_s": pacer.stats.summary() if pacer is not None else None,
             "skipped_steps": pacer.missed if pacer is not None else 0,
             "watchdog_trips": self.watchdog_trips,

@@ -50,7 +50,7 @@ class DemoOptions:
     allow_network: bool = False
     lockstep: bool = False
     compensation: bool = True
-    busy_poll: bool | None = None  # None: on in lockstep, off in real time
+    busy_poll: bool = True  # the nodes spin briefly on the bus while waiting for a reply
     realtime_priority: bool = False
     can_log: Path | None = None
     telemetry_args: list[str] = field(default_factory=list)
@@ -117,9 +117,7 @@ def _node_command(kind: str, opts: DemoOptions, run_dir: Path) -> list[str]:
            "--sync-stdin", "--parent-pid", str(os.getpid()), *opts.telemetry_args]
     if opts.lockstep:
         cmd.append("--lockstep")
-    busy = opts.lockstep if opts.busy_poll is None else opts.busy_poll
-    if busy:
-        cmd.append("--busy-poll")
+    cmd.append("--busy-poll" if opts.busy_poll else "--no-busy-poll")
     if opts.realtime_priority:
         cmd.append("--realtime-priority")
     if kind == "controller" and not opts.compensation:

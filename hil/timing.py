@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
 from collections.abc import Callable
 
-__all__ = ["Pacer", "TimingStats", "try_realtime_priority", "reset_normal_priority"]
+__all__ = ["IdleWindow", "Pacer", "TimingStats", "try_realtime_priority", "reset_normal_priority"]
 
 
 class TimingStats:
@@ -116,6 +117,58 @@ class TimingStats:
         )
 
 
+class IdleWindow:
+    """When a paced loop thread is idle, for a background thread of the same process.
+
+    The loop's :class:`Pacer` opens the window when it goes to sleep, up to the moment it will
+    start spinning before the next deadline, and closes it when it wakes. A background thread
+    (the telemetry flusher) calls :meth:`wait` before each piece of work that holds the GIL, so
+    that the work runs while the loop sleeps and not while it computes: in CPython a thread that
+    holds the GIL delays the loop thread's wake-up by as long as it holds it.
+
+    Never opened (a loop that is not paced, lockstep), :meth:`wait` returns after ``timeout``.
+    """
+
+    def __init__(self, clock: Callable[[], float] = time.perf_counter) -> None:
+        self._clock = clock
+        self._open = threading.Event()
+        self._until = 0.0
+        self.opened = 0  # windows opened by the loop
+
+    def open(self, until: float) -> None:
+        """Loop thread: idle from now until clock time ``until``."""
+        self._until = until
+        self.opened += 1
+        self._open.set()
+
+    def close(self) -> None:
+        """Loop thread: busy from now on."""
+        self._open.clear()
+        self._until = 0.0
+
+    def wait(self, need_s: float, timeout: float) -> bool:
+        """Background thread: wait for an open window with ``need_s`` left in it.
+
+        True when there is one; False after ``timeout`` seconds without (the caller goes on
+        anyway: a loop that never sleeps must not stop the background work for good).
+        """
+        clock = self._clock
+        give_up = clock() + timeout
+        while True:
+            now = clock()
+            left = give_up - now
+            if left <= 0:
+                return False
+            if not self._open.wait(left):
+                return False
+            now = clock()
+            until = self._until
+            if now + need_s <= until:
+                return True
+            # too little of this window left: let it pass, then look again
+            time.sleep(max(until - now, 0.0) + 20e-6)
+
+
 class Pacer:
     """Periodic wall-clock pacer: sleep until shortly before the deadline, then spin on
     ``clock`` for the last ``spin_s`` (default 300 µs).
@@ -150,6 +203,7 @@ class Pacer:
         sleep: Callable[[float], object] = time.sleep,
         stats: TimingStats | None = None,
         warm: Callable[[], object] | None = None,
+        idle: IdleWindow | None = None,
     ) -> None:
         if not period_s > 0:
             raise ValueError(f"period must be positive, got {period_s}")
@@ -166,6 +220,8 @@ class Pacer:
         #: lateness of the last wake-up, seconds
         self.last_lateness = 0.0
         self.warm = warm
+        #: opened while the pacer sleeps, for the background threads (see :class:`IdleWindow`)
+        self.idle = idle
         #: duration of the last ``warm`` call, seconds (what the next call is expected to take)
         self.warm_cost = 0.0
         #: ``warm`` calls made
@@ -187,7 +243,13 @@ class Pacer:
         now = clock()
         remaining = deadline - now
         if remaining > self.spin_s:
-            self._sleep(remaining - self.spin_s)
+            idle = self.idle
+            if idle is not None:
+                idle.open(deadline - self.spin_s)
+                self._sleep(remaining - self.spin_s)
+                idle.close()
+            else:
+                self._sleep(remaining - self.spin_s)
             now = clock()
         warm = self.warm
         if warm is None:

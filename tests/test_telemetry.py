@@ -620,3 +620,50 @@ def test_relative_save_path_and_children_elsewhere(tmp_path, monkeypatch):
         for p in procs:
             assert p.wait(60) == 0
     check_two_nodes(read_recording(tmp_path / "rel" / "run.rrd"), session.recording_id, rows=50)
+
+
+def test_paced_flusher_works_only_while_the_loop_sleeps(tmp_path):
+    """With pace_with, every conversion and send starts inside an idle window of the loop, and
+    every row still reaches the file."""
+    import threading
+
+    from hil.timing import IdleWindow
+
+    path = tmp_path / "paced.rrd"
+    tel = open_telemetry("plant", [f"save={path}"], notify=lambda m: None, period=0.02)
+    idle = IdleWindow()
+    tel.pace_with(idle)
+    rec = tel._streams[0].rec
+    starts: list[tuple[bool, bool]] = []  # (window open, closing) at each send
+    real_send = rec.send_columns
+    lock = threading.Lock()
+
+    def send_columns(*args, **kwargs):
+        with lock:
+            starts.append((idle._open.is_set(), tel._stop.is_set()))
+        return real_send(*args, **kwargs)
+
+    rec.send_columns = send_columns
+    grp = tel.group("plant", ["position/x", "position/x_dot"])
+    n = 0
+    t_end = time.perf_counter() + 1.0
+    while time.perf_counter() < t_end:  # a loop: 2 ms busy (window closed), 2 ms asleep (open)
+        busy_until = time.perf_counter() + 2e-3
+        while time.perf_counter() < busy_until:
+            grp.append(n * 1_250_000, (float(n), -float(n)))
+            n += 1
+            x = 0
+            for i in range(200):
+                x += i
+        idle.open(time.perf_counter() + 2e-3)
+        time.sleep(2e-3)
+        idle.close()
+    tel.close()
+    st = tel.stats()
+    assert len(starts) >= 10 and st["idle_waits"] >= len(starts)
+    during_run = [open_ for open_, closing in starts if not closing]  # the final flush does not wait
+    assert len(during_run) >= 10
+    assert sum(during_run) >= len(during_run) - st["idle_timeouts"], starts
+    assert st["sinks"][f"save={path}"]["sent_rows"] == n and st["rows_dropped"] == 0
+    t, v = read_recording(path)["/plant/position/x"]
+    assert len(t) == n and v[-1] == n - 1

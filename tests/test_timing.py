@@ -276,3 +276,50 @@ def test_one_long_warm_call_does_not_stop_the_warm_up():
     first = p.warm_calls
     p.wait()
     assert first >= 1 and p.warm_calls - first >= 4
+
+
+def test_idle_window_open_while_the_pacer_sleeps_and_closed_after():
+    from hil.timing import IdleWindow
+
+    clk = FakeClock()
+    idle = IdleWindow(clk)
+    seen = []
+
+    def sleep(seconds):
+        seen.append((idle._open.is_set(), idle._until))
+        clk.sleep(seconds)
+
+    p = Pacer(0.0025, spin_s=3e-4, clock=clk, sleep=sleep, idle=idle)
+    for k in range(1, 4):
+        p.wait()
+        assert seen[-1][0] is True and seen[-1][1] == pytest.approx(p.deadline(k) - 3e-4)
+        assert not idle._open.is_set()  # closed once the pacer is awake
+    assert idle.opened == 3
+
+
+def test_idle_window_wait_needs_room_and_gives_up_after_its_timeout():
+    import threading
+    import time
+
+    from hil.timing import IdleWindow
+
+    idle = IdleWindow()
+    assert idle.wait(1e-4, timeout=0.02) is False  # never opened: the caller goes on
+    result = {}
+
+    def background():
+        t0 = time.perf_counter()
+        result["ok"] = idle.wait(5e-3, timeout=2.0)
+        result["at"] = time.perf_counter() - t0
+
+    th = threading.Thread(target=background)
+    th.start()
+    time.sleep(0.05)
+    idle.open(time.perf_counter() + 1e-3)  # too short for 5 ms of work
+    time.sleep(2e-3)
+    idle.close()
+    time.sleep(0.05)
+    assert th.is_alive(), "work started in a window too short for it"
+    idle.open(time.perf_counter() + 0.5)
+    th.join(2.0)
+    assert result["ok"] is True and result["at"] >= 0.1

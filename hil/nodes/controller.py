@@ -29,7 +29,7 @@ from ..errors import NodeFailure
 from ..record import rows_to_columns
 from ..scenario import Scenario
 from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS
-from ..timing import Pacer, TimingStats
+from ..timing import IdleWindow, Pacer, TimingStats
 from .port import BusPort, CycleTimer, RateMeter
 
 LOG = logging.getLogger(__name__)
@@ -55,7 +55,7 @@ class ControllerNodeConfig:
     drain_lead_s: float = 0.0
     reply_timeout_s: float = 2.0  # lockstep: sensor frames silent this long means the plant is gone
     start_wait_s: float = 10.0
-    busy_poll: bool = False
+    busy_poll: bool = True  # spin briefly on the socket before sleeping in select while waiting for a sample
     rehearse: bool = True  # real time: rehearse the period's hot path while the pacer spins
     spin_s: float = 0.5e-3  # real time: how long before the period the pacer stops sleeping
 
@@ -205,8 +205,10 @@ class ControllerNode:
         cfg, clock = self.cfg, self.clock
         start = cfg.epoch if cfg.epoch is not None else clock() + 0.05
         lead = cfg.drain_lead_s
+        idle = IdleWindow(clock)
+        self.tel.pace_with(idle)  # telemetry works while this loop sleeps
         self.pacer = pacer = Pacer(self.T, spin_s=cfg.spin_s, start=start - self.T - lead, clock=clock,
-                                   warm=self._rehearsal() if cfg.rehearse else None)
+                                   warm=self._rehearsal() if cfg.rehearse else None, idle=idle)
         wall_offset = time.time() - clock()  # python-can stamps frames on the time.time() scale
         k = 0
         while k < self.n_steps:

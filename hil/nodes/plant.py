@@ -40,7 +40,7 @@ from ..plant.model import Plant, PlantState
 from ..record import rows_to_columns
 from ..scenario import Scenario
 from ..telemetry.blueprint import PLANT, PLANT_SIGNALS
-from ..timing import Pacer, TimingStats
+from ..timing import IdleWindow, Pacer, TimingStats
 from .port import BusPort, CycleTimer, RateMeter
 
 LOG = logging.getLogger(__name__)
@@ -59,7 +59,7 @@ class PlantNodeConfig:
     watchdog_periods: int = 4  # control periods without a valid command before the valve is closed
     command_wait_s: float = 0.9e-3  # how long a control-boundary step waits for its command
     reply_timeout_s: float = 2.0  # lockstep: a controller silent this long has failed
-    busy_poll: bool = False  # spin on the socket instead of sleeping in select (lockstep speed)
+    busy_poll: bool = True  # spin briefly on the socket before sleeping in select while waiting for a reply
     start_wait_s: float = 10.0  # lockstep: how long to wait for the controller's first reply
     rehearse: bool = True  # real time: rehearse the step's hot path while the pacer spins
     spin_s: float = 0.5e-3  # real time: how long before a step the pacer stops sleeping
@@ -264,8 +264,10 @@ class PlantNode:
         clock = self.clock
         start = cfg.epoch if cfg.epoch is not None else clock() + 0.05
         # The pacer's first wait returns at grid point 1; start one period early so step 0 is at `start`.
+        idle = IdleWindow(clock)
+        self.tel.pace_with(idle)  # telemetry works while this loop sleeps
         self.pacer = pacer = Pacer(self.h, spin_s=cfg.spin_s, start=start - self.h, clock=clock,
-                                   warm=self._rehearsal() if cfg.rehearse else None)
+                                   warm=self._rehearsal() if cfg.rehearse else None, idle=idle)
         ratio = self.ratio
         step = 0
         while step < self.n_steps:

@@ -7,6 +7,7 @@ Ctrl-C, so that nothing already measured is lost.
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import os
@@ -107,6 +108,7 @@ def run_node(kind: str, args, make_node) -> int:
             report = node.report()
             report["exit_status"] = status
             report["error"] = error
+            report["telemetry"] = telemetry.stats()
             _write(args.report, lambda p: p.write_text(json.dumps(report, indent=1)))
             record = node.record()
             _write(args.record, lambda p: np.savez(p, **record))
@@ -123,8 +125,10 @@ def add_node_arguments(p) -> None:
                         "(deterministic, as fast as the bus allows)")
     p.add_argument("--realtime-priority", action="store_true",
                    help="try SCHED_FIFO for the loop (when permitted; never required)")
-    p.add_argument("--busy-poll", action="store_true",
-                   help="spin on the bus instead of sleeping while waiting (lower latency, one busy core)")
+    p.add_argument("--busy-poll", action=argparse.BooleanOptionalAction, default=True,
+                   help="while waiting for the other node's frame, spin on the bus for up to 0.3 ms before "
+                        "sleeping in select: a reply that comes quickly is taken at once instead of after a "
+                        "wake-up of 50-100 us (default: on)")
     p.add_argument("--reply-timeout", type=positive_float, default=2.0, metavar="S",
                    help="lockstep: fail when the other node is silent this long "
                         "(default 2; five times that for the first frame)")

@@ -79,6 +79,7 @@ import numpy as np
 import rerun as rr
 
 from ..errors import HilError
+from ..timing import IdleWindow
 from .blueprint import APP_ID, SIM_TIMELINE, STATE, WALL_TIMELINE, default_blueprint, entity, series_style
 from .sinks import (
     DEFAULT_GRPC_PORT,
@@ -105,7 +106,11 @@ DEFAULT_FLUSH_TIMEOUT_S = 1.0
 DEFAULT_CLOSE_TIMEOUT_S = 5.0
 _RETRY_FLUSH_TIMEOUT_S = 0.05
 _MAX_BUFFERED_STATES = 10_000
-_SLICE_ROWS = 2048  # rows converted and sent at a time, so that no GIL-holding step runs long
+_SLICE_ROWS = 512  # rows converted and sent at a time, so that no GIL-holding step runs long
+# With a paced loop (IdleWindow): the most idle time a piece of flusher work asks for (the plant's
+# window at 800 Hz is about 0.6 ms), and how long it waits for one before it goes on anyway.
+_IDLE_NEED_MAX_S = 0.4e-3
+_IDLE_TIMEOUT_S = 0.5
 _SIM_NS, _VALUES, _WALL_NS = itemgetter(0), itemgetter(1), itemgetter(2)
 
 
@@ -143,6 +148,9 @@ class NullTelemetry:
         return NullGroup(node, signals)
 
     def state(self, node: str, sim_time_ns: int, text: str, level: str = "INFO") -> None:
+        pass
+
+    def pace_with(self, window: IdleWindow) -> None:
         pass
 
     def stats(self) -> dict[str, Any]:
@@ -305,6 +313,10 @@ class Telemetry:
         self.cycles = 0
         self.max_cycle_s = 0.0
         self.errors: list[str] = []
+        self._idle: IdleWindow | None = None
+        self._work_cost = 100e-6  # running estimate of one piece of flusher work (convert, send)
+        self.idle_waits = 0  # pieces of work that waited for the loop to be idle
+        self.idle_timeouts = 0  # ... and went on without (the loop did not sleep for _IDLE_TIMEOUT_S)
         _warm_up()
         self._thread = threading.Thread(target=self._run, name=f"hil-telemetry-{node}", daemon=True)
         self._thread.start()
@@ -338,6 +350,26 @@ class Telemetry:
         """Log the node's state as text at ``/<node>/state`` (cheap; sent by the flusher)."""
         self._push_state((self._state_next(), sim_time_ns, _time_ns(), node, str(text), level))
 
+    def pace_with(self, window: IdleWindow) -> None:
+        """Do the flusher's work only while the caller's paced loop sleeps (see :class:`IdleWindow`).
+
+        Each conversion and each send waits for an open window with room for it (its expected
+        duration, from the pieces before); the final flush at close does not wait.
+        """
+        self._idle = window
+
+    def _when_idle(self) -> float:
+        """Wait for the loop to be idle, if it is paced; returns the clock time the work starts."""
+        idle = self._idle
+        if idle is not None and not self._stop.is_set():
+            self.idle_waits += 1
+            if not idle.wait(min(1.5 * self._work_cost, _IDLE_NEED_MAX_S), _IDLE_TIMEOUT_S):
+                self.idle_timeouts += 1
+        return time.perf_counter()
+
+    def _worked(self, started: float) -> None:
+        self._work_cost += 0.2 * ((time.perf_counter() - started) - self._work_cost)
+
     def stats(self) -> dict[str, Any]:
         with self._groups_lock:
             groups = list(self._groups)
@@ -350,6 +382,8 @@ class Telemetry:
             "states_dropped": self.dropped_states,
             "cycles": self.cycles,
             "max_cycle_s": self.max_cycle_s,
+            "idle_waits": self.idle_waits,
+            "idle_timeouts": self.idle_timeouts,
             "errors": list(self.errors),
             "sinks": {s.label: {"healthy": s.healthy, "sent_rows": s.sent_rows,
                                 "dropped_rows": s.dropped_rows, "last_error": s.last_error}
@@ -494,12 +528,16 @@ class Telemetry:
         g._last_wall = int(w_ns[-1])
         for lo in range(0, n, _SLICE_ROWS):
             hi = min(n, lo + _SLICE_ROWS)
+            started = self._when_idle()
             cols = self._convert(g, rows[lo:hi], t_ns[lo:hi], w_ns[lo:hi])
+            self._worked(started)
             if cols is None:
                 continue
             for path, column in cols.columns:
+                started = self._when_idle()
                 for s in live:
                     s.rec.send_columns(path, indexes=cols.index, columns=column)
+                self._worked(started)
                 time.sleep(0)  # release the GIL: a real-time thread waiting for it gets it now
             for s in live:
                 s.sent_rows += cols.rows

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -99,6 +100,49 @@ def rtt(n: int, poll: bool) -> dict:
     return {"p50_us": s["p50"] * 1e6, "p99_us": s["p99"] * 1e6, "max_us": s["max"] * 1e6}
 
 
+NOISE = """
+import sys, time
+end = time.perf_counter() + float(sys.argv[1]); last = time.perf_counter(); gaps = [0, 0, 0]
+while last < end:
+    now = time.perf_counter()
+    g = now - last
+    if g > 0.5e-3:
+        gaps[0] += 1
+        gaps[1] += g > 1e-3
+        gaps[2] += g > 5e-3
+    last = now
+print(*gaps)
+"""
+
+
+def host_noise(seconds: float = 3.0) -> dict:
+    """How often this VM takes the CPU away: a spin loop's gaps > 0.5, 1 and 5 ms, per second.
+
+    Measured with one core spinning, then both (the nodes use both). On this machine both cores
+    spinning is sometimes throttled hard (tens of gaps > 1 ms a second) while one core is not: the
+    real-time and lockstep figures of the same run should be read against these.
+    """
+    def run(cores: list[int]) -> list[float]:
+        procs = []
+        for c in cores:
+            cmd = [sys.executable, "-c", NOISE, str(seconds)]
+            if hasattr(os, "sched_setaffinity"):
+                cmd = ["taskset", "-c", str(c), *cmd] if shutil.which("taskset") else cmd
+            procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True))
+        counts = [list(map(int, p.communicate()[0].split())) for p in procs]
+        return [sum(c[i] for c in counts) / len(counts) / seconds for i in range(3)]
+
+    one, both = run([0]), run([0, 1])
+    return {"one_core_gaps_per_s": {">0.5ms": one[0], ">1ms": one[1], ">5ms": one[2]},
+            "two_cores_gaps_per_s": {">0.5ms": both[0], ">1ms": both[1], ">5ms": both[2]}}
+
+
+def print_noise(label: str, n: dict) -> None:
+    a, b = n["one_core_gaps_per_s"], n["two_cores_gaps_per_s"]
+    print(f"host noise {label}: spin-loop gaps per second, one core: >0.5 ms {a['>0.5ms']:.1f}, >1 ms {a['>1ms']:.1f}, "
+          f">5 ms {a['>5ms']:.1f}; both cores: >0.5 ms {b['>0.5ms']:.1f}, >1 ms {b['>1ms']:.1f}, >5 ms {b['>5ms']:.1f}")
+
+
 def us(v) -> str:
     return "n/a" if v is None else f"{v * 1e6:.0f} us"
 
@@ -108,6 +152,7 @@ def main() -> None:
     ap.add_argument("--realtime-s", type=float, default=60.0)
     ap.add_argument("--lockstep-s", type=float, default=60.0)
     ap.add_argument("--rtt-n", type=int, default=4000)
+    ap.add_argument("--lockstep-runs", type=int, default=3, help="lockstep runs, one after the other")
     ap.add_argument("--fifo", action="store_true", help="SCHED_FIFO in both nodes (real-time run)")
     ap.add_argument("--telemetry", action="store_true",
                     help="instead: telemetry off against save=file, side by side "
@@ -118,6 +163,9 @@ def main() -> None:
         telemetry_overhead(args)
         return
 
+    noise = host_noise()
+    print_noise("before", noise)
+    result["host_noise_before"] = noise
     rep = demo(args.realtime_s, False, args.fifo)
     p, c = rep["plant"], rep["controller"]
     periods = p["control_periods"]
@@ -130,16 +178,25 @@ def main() -> None:
     print(f"  plant period lateness p50 {us(p['jitter_s']['p50'])} p99 {us(p['jitter_s']['p99'])}; "
           f"controller p50 {us(c['jitter_s']['p50'])} p99 {us(c['jitter_s']['p99'])}; "
           f"controller late samples {c['late_samples']}, overruns {c['loop_overruns']}")
+    print(f"  work per step: plant p50 {us(p['work_s']['p50'])} p99 {us(p['work_s']['p99'])}; "
+          f"controller p50 {us(c['work_s']['p50'])} p99 {us(c['work_s']['p99'])}")
     result["realtime"] = {"deadline_miss_percent": 100 * p["deadline_misses"] / periods,
                           "deadline_misses": p["deadline_misses"], "in_stalls": p["deadline_misses_in_stalls"],
                           "latency_p50_s": lat["p50"], "latency_p99_s": lat["p99"], "latency_max_s": lat["max"]}
 
-    rep = demo(args.lockstep_s, True, False)
-    p = rep["plant"]
-    factor = p["sim_time_s"] / p["loop_wall_s"]
-    per_step = p["loop_wall_s"] / p["control_periods"]
-    print(f"lockstep, {args.lockstep_s:g} s: loop {p['loop_wall_s']:.2f} s wall -> {factor:.1f}x real time, "
-          f"{per_step * 1e6:.0f} us per control step; latency p50 {us(p['latency_s']['p50'])}")
+    runs = []
+    for i in range(args.lockstep_runs):
+        p = demo(args.lockstep_s, True, False)["plant"]
+        factor = p["sim_time_s"] / p["loop_wall_s"]
+        per_step = p["loop_wall_s"] / p["control_periods"]
+        step = p["lockstep_step_s"]
+        runs.append((factor, per_step))
+        print(f"lockstep run {i + 1}, {args.lockstep_s:g} s: loop {p['loop_wall_s']:.2f} s wall -> {factor:.1f}x real "
+              f"time, {per_step * 1e6:.0f} us per control step (p50 {us(step['p50'])}, p99 {us(step['p99'])}, "
+              f"max {us(step['max'])})")
+    factor, per_step = sorted(runs)[len(runs) // 2]
+    print(f"lockstep median of {len(runs)} runs: {factor:.1f}x real time ({min(r[0] for r in runs):.1f} to "
+          f"{max(r[0] for r in runs):.1f}x)")
     raw_poll = rtt(args.rtt_n, True)
     raw_block = rtt(args.rtt_n, False)
     print(f"raw round trip of the same bus: busy-polling p50 {raw_poll['p50_us']:.0f} us "
@@ -147,7 +204,11 @@ def main() -> None:
           f"blocking p50 {raw_block['p50_us']:.0f} us p99 {raw_block['p99_us']:.0f} us")
     print(f"  lockstep step / raw busy-poll RTT p50 = {per_step * 1e6 / raw_poll['p50_us']:.2f}")
     result["lockstep"] = {"realtime_factor": factor, "us_per_step": per_step * 1e6,
+                          "realtime_factors": [r[0] for r in runs],
                           "raw_rtt_poll_p50_us": raw_poll["p50_us"], "raw_rtt_block_p50_us": raw_block["p50_us"]}
+    noise = host_noise()
+    print_noise("after", noise)
+    result["host_noise_after"] = noise
     print(json.dumps(result))
 
 

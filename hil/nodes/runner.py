@@ -30,6 +30,10 @@ LOG = logging.getLogger(__name__)
 
 READY = "ready"  # the line a child prints when its bus is open; the parent answers with the epoch
 
+# How long the loop thread can wait for the GIL while another thread of the node (the telemetry
+# flusher) runs Python code: CPython's default is 5 ms, two lockstep steps or four plant periods.
+SWITCH_INTERVAL_S = 2e-4
+
 
 def _watch_parent(parent_pid: int) -> None:
     """Stop this node when the parent that started it is gone (no orphans after a crash)."""
@@ -75,6 +79,7 @@ def common_config(args, scenario) -> dict:
 def run_node(kind: str, args, make_node) -> int:
     """Run one node process; ``make_node(port, telemetry)`` builds it. Returns the exit status."""
     args.bus_config = bus_config_from_args(args)  # a refused or malformed bus fails before anything opens
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     telemetry = telemetry_from_args(kind, args)
     try:
         install_stop_handlers()

@@ -10,8 +10,8 @@ the oldest; a hard bound of four times that on the deque keeps memory finite eve
 were stalled.
 
 A daemon thread wakes every ``period`` seconds (0.15 s by default), drains the deques, converts
-each group's rows to numpy (in slices of 2048 rows, releasing the GIL between entities) and sends
-one ``RecordingStream.send_columns`` per entity, with two timelines: ``sim_time`` (a
+each group's rows to numpy (in slices, releasing the GIL between entities) and sends one
+``RecordingStream.send_columns`` per entity, with two timelines: ``sim_time`` (a
 ``timedelta64[ns]`` duration, exact to the nanosecond) and ``wall_time`` (a ``datetime64[ns]``
 timestamp, estimated at the drain or read per row with ``group(..., wall_clock=True)``). Each
 sink has its own ``RecordingStream`` (same application and recording id), so a slow viewer cannot
@@ -20,6 +20,10 @@ flush times out is marked unhealthy and the following batches for it are dropped
 until a flush succeeds again, so neither this process nor Rerun's own queue grows without bound
 when a viewer is slow or hung. A ``connect`` sink whose server is not listening is only probed
 (about once a second) and connected when it answers. The loop thread never waits on Rerun.
+
+Paced loops (:meth:`Telemetry.pace_with`): each piece of the flusher's work (a slice's conversion,
+one entity's column and send, about 0.2 ms each) first waits until the loop sleeps with room for
+it, so the flusher holds the GIL while the loop sleeps, not while it computes.
 
 One recording from several processes
 ------------------------------------
@@ -106,7 +110,12 @@ DEFAULT_FLUSH_TIMEOUT_S = 1.0
 DEFAULT_CLOSE_TIMEOUT_S = 5.0
 _RETRY_FLUSH_TIMEOUT_S = 0.05
 _MAX_BUFFERED_STATES = 10_000
-_SLICE_ROWS = 512  # rows converted and sent at a time, so that no GIL-holding step runs long
+# Rows converted and sent at a time. Paced (real time), small pieces that fit the loop's idle
+# windows; otherwise (lockstep, simulate) large ones: each Rerun call costs about 0.1 ms whatever
+# its size, and with both cores busy every call that holds the GIL can be preempted while the
+# loop thread waits for it, so fewer calls cost the loop less.
+_SLICE_ROWS_PACED = 512
+_SLICE_ROWS = 8192
 # With a paced loop (IdleWindow): the most idle time a piece of flusher work asks for (the plant's
 # window at 800 Hz is about 0.6 ms), and how long it waits for one before it goes on anyway.
 _IDLE_NEED_MAX_S = 0.4e-3
@@ -268,8 +277,13 @@ class _Stream:
 @dataclass
 class _Columns:
     index: list
-    columns: list  # [(entity, ComponentColumnList)]
+    entities: tuple[str, ...]
+    by_signal: np.ndarray  # one row of values per entity
     rows: int
+
+    def column(self, j: int):
+        """The Rerun column of entity ``j``, built when it is sent (about 0.1 ms each)."""
+        return rr.Scalars.columns(scalars=self.by_signal[j])
 
 
 class Telemetry:
@@ -526,15 +540,18 @@ class Telemetry:
             w_ns = np.minimum(t_ns + g._offset, wall_now)
         w_ns = np.maximum.accumulate(np.maximum(w_ns, g._last_wall))
         g._last_wall = int(w_ns[-1])
-        for lo in range(0, n, _SLICE_ROWS):
-            hi = min(n, lo + _SLICE_ROWS)
+        step = _SLICE_ROWS_PACED if self._idle is not None else _SLICE_ROWS
+        for lo in range(0, n, step):
+            hi = min(n, lo + step)
             started = self._when_idle()
             cols = self._convert(g, rows[lo:hi], t_ns[lo:hi], w_ns[lo:hi])
             self._worked(started)
             if cols is None:
                 continue
-            for path, column in cols.columns:
+            for j, path in enumerate(cols.entities):
+                # one entity at a time, column built and sent in one piece of about 0.2 ms
                 started = self._when_idle()
+                column = cols.column(j)
                 for s in live:
                     s.rec.send_columns(path, indexes=cols.index, columns=column)
                 self._worked(started)
@@ -561,9 +578,7 @@ class Telemetry:
             t_ns, w_ns, n = t_ns[ok], w_ns[ok], int(ok.sum())
         index = [rr.TimeColumn(SIM_TIMELINE, duration=t_ns.view("timedelta64[ns]")),
                  rr.TimeColumn(WALL_TIMELINE, timestamp=w_ns.view("datetime64[ns]"))]
-        by_signal = np.ascontiguousarray(vals.T)
-        columns = [(path, rr.Scalars.columns(scalars=by_signal[j])) for j, path in enumerate(g.entities)]
-        return _Columns(index, columns, n)
+        return _Columns(index, g.entities, np.ascontiguousarray(vals.T), n)
 
     def _try_connect(self, s: _Stream) -> None:
         """A gRPC sink whose server was not there: probe it about once a second, connect when it is.

@@ -19,7 +19,8 @@ import threading
 import time
 from collections.abc import Callable
 
-__all__ = ["IdleWindow", "Pacer", "TimingStats", "try_realtime_priority", "reset_normal_priority"]
+__all__ = ["IdleWindow", "Pacer", "TimingStats", "background_threads_idle", "reset_normal_priority",
+           "try_realtime_priority"]
 
 
 class TimingStats:
@@ -131,6 +132,8 @@ class IdleWindow:
 
     def __init__(self, clock: Callable[[], float] = time.perf_counter) -> None:
         self._clock = clock
+        #: the loop thread: the one that creates the window
+        self.loop_tid = threading.get_native_id()
         self._open = threading.Event()
         self._until = 0.0
         self.opened = 0  # windows opened by the loop
@@ -311,3 +314,31 @@ def reset_normal_priority() -> bool:
         return True
     except (AttributeError, OSError, ValueError, TypeError):
         return False
+
+
+def background_threads_idle(loop_tid: int) -> int:
+    """Put every thread of this process but ``loop_tid`` under SCHED_IDLE (Linux); never raises.
+
+    A paced loop leaves its cores idle most of the time, and its background threads (the telemetry
+    flusher, Rerun's encoder and file writer) get all of that idle time. Under SCHED_IDLE they run
+    only when a core has nothing else to do: when the loop thread wakes it takes the core at once,
+    instead of waiting for a background thread's time slice to end. Cheap enough (a system call
+    per thread) to call again for threads started since. Returns how many threads it changed.
+    """
+    if not hasattr(os, "SCHED_IDLE"):
+        return 0
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return 0
+    changed = 0
+    for tid in tids:
+        if tid == loop_tid:
+            continue
+        try:
+            if os.sched_getscheduler(tid) != os.SCHED_IDLE:
+                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                changed += 1
+        except OSError:  # the thread has ended, or not permitted
+            pass
+    return changed

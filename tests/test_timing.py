@@ -323,3 +323,37 @@ def test_idle_window_wait_needs_room_and_gives_up_after_its_timeout():
     idle.open(time.perf_counter() + 0.5)
     th.join(2.0)
     assert result["ok"] is True and result["at"] >= 0.1
+
+
+_IDLE_CHECK = """
+import os, threading
+from hil.timing import background_threads_idle
+started, stop = threading.Event(), threading.Event()
+tid = {}
+def worker():
+    tid["t"] = threading.get_native_id()
+    started.set()
+    stop.wait(5)
+th = threading.Thread(target=worker)
+th.start()
+started.wait(5)
+me = threading.get_native_id()
+policy = os.sched_getscheduler(me)
+first = background_threads_idle(me)
+print(first, os.sched_getscheduler(tid["t"]) == os.SCHED_IDLE, os.sched_getscheduler(me) == policy,
+      background_threads_idle(me))
+stop.set()
+th.join()
+"""
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "SCHED_IDLE"), reason="SCHED_IDLE is Linux only")
+def test_background_threads_go_idle_and_the_loop_thread_does_not():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _IDLE_CHECK], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    changed, worker_idle, loop_unchanged, again = out.stdout.split()
+    assert int(changed) >= 1 and worker_idle == "True" and loop_unchanged == "True"
+    assert again == "0"  # nothing left to change

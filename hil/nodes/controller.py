@@ -29,7 +29,7 @@ from ..errors import NodeFailure
 from ..record import rows_to_columns
 from ..scenario import Scenario
 from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS
-from ..timing import IdleWindow, Pacer, TimingStats
+from ..timing import IdleWindow, Pacer, TimingStats, background_threads_idle
 from .port import BusPort, CycleTimer, RateMeter
 
 LOG = logging.getLogger(__name__)
@@ -207,6 +207,7 @@ class ControllerNode:
         lead = cfg.drain_lead_s
         idle = IdleWindow(clock)
         self.tel.pace_with(idle)  # telemetry works while this loop sleeps
+        self.background_threads = background_threads_idle(idle.loop_tid)
         self.pacer = pacer = Pacer(self.T, spin_s=cfg.spin_s, start=start - self.T - lead, clock=clock,
                                    warm=self._rehearsal() if cfg.rehearse else None, idle=idle)
         wall_offset = time.time() - clock()  # python-can stamps frames on the time.time() scale
@@ -287,6 +288,7 @@ class ControllerNode:
             "late_samples": self.late_samples,
             "jitter_s": pacer.stats.summary() if pacer is not None else None,
             "work_s": self.work.summary(),
+            "background_threads_idle": getattr(self, "background_threads", 0),
             "skipped_periods": pacer.missed if pacer is not None else 0,
             "plant_state": self.plant_state,
             "bus": self.port.summary(),

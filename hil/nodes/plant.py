@@ -40,7 +40,7 @@ from ..plant.model import Plant, PlantState
 from ..record import rows_to_columns
 from ..scenario import Scenario
 from ..telemetry.blueprint import PLANT, PLANT_SIGNALS
-from ..timing import IdleWindow, Pacer, TimingStats
+from ..timing import IdleWindow, Pacer, TimingStats, background_threads_idle
 from .port import BusPort, CycleTimer, RateMeter
 
 LOG = logging.getLogger(__name__)
@@ -266,6 +266,7 @@ class PlantNode:
         # The pacer's first wait returns at grid point 1; start one period early so step 0 is at `start`.
         idle = IdleWindow(clock)
         self.tel.pace_with(idle)  # telemetry works while this loop sleeps
+        self.background_threads = background_threads_idle(idle.loop_tid)
         self.pacer = pacer = Pacer(self.h, spin_s=cfg.spin_s, start=start - self.h, clock=clock,
                                    warm=self._rehearsal() if cfg.rehearse else None, idle=idle)
         ratio = self.ratio
@@ -384,6 +385,7 @@ class PlantNode:
             "stale_sample_commands": self.stale_sample_commands,
             "latency_s": self.latency.summary(),
             "work_s": self.work.summary(),
+            "background_threads_idle": getattr(self, "background_threads", 0),
             "lockstep_step_s": self.step_time.summary() if self.cfg.lockstep else None,
             "jitter_s": pacer.stats.summary() if pacer is not None else None,
             "skipped_steps": pacer.missed if pacer is not None else 0,

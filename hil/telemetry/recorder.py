@@ -83,7 +83,7 @@ import numpy as np
 import rerun as rr
 
 from ..errors import HilError
-from ..timing import IdleWindow
+from ..timing import IdleWindow, background_threads_idle
 from .blueprint import APP_ID, SIM_TIMELINE, STATE, WALL_TIMELINE, default_blueprint, entity, series_style
 from .sinks import (
     DEFAULT_GRPC_PORT,
@@ -467,6 +467,8 @@ class Telemetry:
     def _cycle(self, flush_timeout: float | None) -> None:
         """One flush: drain, convert, send, check each stream. ``None`` is the final flush."""
         started = time.perf_counter()
+        if self._idle is not None:  # threads Rerun started since the last cycle: out of the loop's way too
+            background_threads_idle(self._idle.loop_tid)
         with self._groups_lock:
             groups = list(self._groups)
         batches = [(g, rows) for g in groups if (rows := g._drain())]

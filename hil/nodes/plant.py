@@ -209,17 +209,21 @@ class PlantNode:
             self._set_state(RUNNING, t)
         self.u_applied = self.u_command
 
-    def _integrate(self, step: int, fresh: bool) -> None:
+    def _integrate(self, step: int, fresh: bool) -> tuple:
+        """One RK4 step with the voltage the watchdog chose; returns the step's record row."""
         plant = self.plant
         t = step * self.h
         x, v, a = plant.sensors()
         ps = plant.supply(t)
         pl = plant.p_load
-        plant.advance(self.u_applied, 1)
-        d = plant.d_applied
-        self.rows.append((t, x, v, a, self.u_applied, d, ps, pl, 1.0 if fresh else 0.0))
-        self._phys.append(int(round(t * 1e9)), (x, v, a, self.u_applied, d, ps, pl))
+        u = self.u_applied
+        plant.advance(u, 1)
         self.steps_done = step + 1
+        return (t, x, v, a, u, plant.d_applied, ps, pl, 1.0 if fresh else 0.0)
+
+    def _record(self, row: tuple) -> None:
+        self.rows.append(row)
+        self._phys.append(int(round(row[0] * 1e9)), row[1:8])  # x, x', x'', u, d, P_s, P_L
 
     def _periodic(self, step: int, now: float) -> None:
         if self.status_timer.due(step, now):
@@ -282,7 +286,7 @@ class PlantNode:
                         self.misses_in_stalls += 1
                     self.stalled_since_command += 1
                     self._watchdog(step, step * self.h, clock())
-                    self._integrate(step, False)
+                    self._record(self._integrate(step, False))
                     step += 1
                 if step >= self.n_steps:
                     break
@@ -303,7 +307,7 @@ class PlantNode:
                 self._drain(step)
             now = clock()
             self._watchdog(step, t, now)
-            self._integrate(step, self.fresh)
+            self._record(self._integrate(step, self.fresh))
             self.fresh = False  # a command arriving from here on is new for the next step
             self._periodic(step, now)
             # The step's own work, without the wait for the command: what telemetry could slow down.
@@ -327,9 +331,10 @@ class PlantNode:
                     f"lockstep: no command for control step {k} (t = {k * self.h * ratio:.4f} s) within "
                     f"{cfg.reply_timeout_s:g} s: the controller is not answering on this bus")
             first = step
+            done = []
             for _ in range(min(ratio, self.n_steps - step)):
                 self._watchdog(step, step * self.h, clock())
-                self._integrate(step, step == first)
+                done.append(self._integrate(step, step == first))
                 step += 1
             self.fresh = False
             # The next sample goes out before the bookkeeping: the controller works meanwhile.
@@ -338,7 +343,8 @@ class PlantNode:
                 counter = self._publish_sensors(step, now)
                 self.step_time.add(now - last_publish)
                 last_publish = now
-            for j in range(first, step):
+            for j, row in enumerate(done, first):
+                self._record(row)
                 self._periodic(j, clock())
 
     def _await_controller(self, timeout: float) -> None:

@@ -78,8 +78,11 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
     p = res.reports.get("plant")
     if p is not None:
         periods = max(1, p["control_periods"])
+        wait = p.get("command_wait_s")
         out.append(f"deadline misses: {p['deadline_misses']} of {periods} control periods "
-                   f"({100 * p['deadline_misses'] / periods:.3f} %), "
+                   f"({100 * p['deadline_misses'] / periods:.3f} %"
+                   + (f", command later than {wait * 1e3:.2f} ms after its sample" if wait and p["mode"] == "realtime"
+                      else "") + "), "
                    f"{p['deadline_misses_in_stalls']} during host stalls; "
                    f"stale-sample commands {p['stale_sample_commands']}")
         lat = p["latency_s"]

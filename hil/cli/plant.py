@@ -20,8 +20,9 @@ def add_subparser(subparsers) -> None:
     add_node_arguments(p)
     p.add_argument("--watchdog-periods", type=at_least_one, default=4, metavar="N",
                    help="close the valve (0 V) after N control periods without a valid command (default 4)")
-    p.add_argument("--command-wait", type=positive_float, default=0.9e-3, metavar="S",
-                   help="how long a control-boundary step waits for its command, real time (default 0.0009)")
+    p.add_argument("--command-wait", type=positive_float, default=None, metavar="S",
+                   help="real time: how long a control-boundary step waits for its command before it counts a "
+                        "deadline miss (default: the plant period less 0.15 ms to integrate, 0.0011 at 800 Hz)")
     add_telemetry_arguments(p)
     p.set_defaults(func=run)
 

@@ -7,9 +7,12 @@ Real time (the default): steps are paced on the wall clock on a grid shared with
 (``epoch``). At each control boundary (every second step at 800/400 Hz) the plant waits, for at most
 ``command_wait_s``, for the command computed from the sensor frame it has just sent (the command
 echoes that frame's alive counter); one that does not arrive in time is a **deadline miss** and the
-previous command is held. Sensor-to-command latency is measured from the send of the sensor frame
-to the arrival of the command that echoes it. When the host stalls the pacer skips the missed
-steps; the physics still integrates them, with the held voltage, so the plant stays on real time.
+previous command is held. The default wait is the plant period less ``INTEGRATE_BUDGET_S``: the
+command must be in while there is still time to integrate the step it drives and publish the next
+sample on time (1.1 ms of the 1.25 ms step at 800 Hz). Sensor-to-command latency is measured from
+the send of the sensor frame to the arrival of the command that echoes it. When the host stalls
+the pacer skips the missed steps; the physics still integrates them, with the held voltage, so the
+plant stays on real time.
 
 Lockstep (``lockstep=True``): sensor frames only at control boundaries, and the plant waits, by
 counter, for the command of that step before it integrates. Deterministic; a missing reply is a
@@ -46,6 +49,10 @@ from .port import BusPort, CycleTimer, RateMeter
 LOG = logging.getLogger(__name__)
 
 
+# Real time: what a control-boundary step keeps, after its command came, to integrate and to
+# publish the next sample on time (the work takes about 0.1 ms warm).
+INTEGRATE_BUDGET_S = 0.15e-3
+
 # Columns of the plant's per-step record.
 RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "u", "d", "p_s", "p_l", "fresh_command")
 
@@ -57,7 +64,7 @@ class PlantNodeConfig:
     lockstep: bool = False
     epoch: float | None = None  # perf_counter time of step 0; None: start now
     watchdog_periods: int = 4  # control periods without a valid command before the valve is closed
-    command_wait_s: float = 0.9e-3  # how long a control-boundary step waits for its command
+    command_wait_s: float | None = None  # how long a control-boundary step waits; None: period - INTEGRATE_BUDGET_S
     reply_timeout_s: float = 2.0  # lockstep: a controller silent this long has failed
     busy_poll: bool = True  # spin briefly on the socket before sleeping in select while waiting for a reply
     start_wait_s: float = 10.0  # lockstep: how long to wait for the controller's first reply
@@ -78,6 +85,8 @@ class PlantNode:
         self.h = s.plant_dt
         self.ratio = s.steps_per_control
         self.n_steps = int(round(cfg.duration_s / self.h))
+        self.command_wait_s = (cfg.command_wait_s if cfg.command_wait_s is not None
+                               else max(self.h - INTEGRATE_BUDGET_S, 0.5 * self.h))
         codec = port.codec
         self.status_timer = CycleTimer(codec.cycle_time_s("PlantStatus"), self.h, cfg.lockstep)
         self.heartbeat_timer = CycleTimer(codec.cycle_time_s("PlantHeartbeat"), self.h, cfg.lockstep)
@@ -296,7 +305,7 @@ class PlantNode:
             waited = 0.0
             if step % ratio == 0 and counter is not None:
                 wait_start = clock()
-                got = self._wait_command(step, counter, tick_start + cfg.command_wait_s)
+                got = self._wait_command(step, counter, tick_start + self.command_wait_s)
                 waited = clock() - wait_start
                 if not got:
                     self.deadline_misses += 1
@@ -386,6 +395,7 @@ class PlantNode:
             "state": self.state,
             "state_changes": self.state_changes,
             "deadline_misses": self.deadline_misses,
+            "command_wait_s": self.command_wait_s,
             "deadline_misses_in_stalls": self.misses_in_stalls,
             "control_periods": (self.steps_done + self.ratio - 1) // self.ratio,
             "stale_sample_commands": self.stale_sample_commands,

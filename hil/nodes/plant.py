@@ -52,6 +52,7 @@ LOG = logging.getLogger(__name__)
 # Real time: what a control-boundary step keeps, after its command came, to integrate and to
 # publish the next sample on time (the work takes about 0.1 ms warm).
 INTEGRATE_BUDGET_S = 0.15e-3
+MAX_MISS_TIMES = 10_000
 
 # Columns of the plant's per-step record.
 RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "u", "d", "p_s", "p_l", "fresh_command")
@@ -103,6 +104,7 @@ class PlantNode:
         self.sent_at = [0.0] * 16  # send time of the sensor frame with each alive counter
         self.sent_step = [-1] * 16
         self.deadline_misses = 0
+        self.miss_times: list[float] = []  # sim time of each miss (the first MAX_MISS_TIMES): when they came
         self.misses_in_stalls = 0
         self.stale_sample_commands = 0  # commands computed from an older sensor frame than the latest
         self.watchdog_trips: list[dict] = []
@@ -190,6 +192,11 @@ class PlantNode:
             self.state = state
             self.state_changes.append((t, state))
             self.tel.state(PLANT, int(round(t * 1e9)), state)
+
+    def _miss(self, step: int) -> None:
+        self.deadline_misses += 1
+        if len(self.miss_times) < MAX_MISS_TIMES:
+            self.miss_times.append(step * self.h)
 
     def _watchdog(self, step: int, t: float, now: float) -> None:
         """Choose the voltage to apply this step."""
@@ -291,7 +298,7 @@ class PlantNode:
                 # the skipped steps (no burst), and their control boundaries count as misses.
                 for _ in range(min(skipped, self.n_steps - step)):
                     if step % ratio == 0:
-                        self.deadline_misses += 1
+                        self._miss(step)
                         self.misses_in_stalls += 1
                     self.stalled_since_command += 1
                     self._watchdog(step, step * self.h, clock())
@@ -308,7 +315,7 @@ class PlantNode:
                 got = self._wait_command(step, counter, tick_start + self.command_wait_s)
                 waited = clock() - wait_start
                 if not got:
-                    self.deadline_misses += 1
+                    self._miss(step)
                     self._drain(step)
                     if self.fresh:
                         self.stale_sample_commands += 1
@@ -397,6 +404,7 @@ class PlantNode:
             "deadline_misses": self.deadline_misses,
             "command_wait_s": self.command_wait_s,
             "deadline_misses_in_stalls": self.misses_in_stalls,
+            "deadline_miss_times_s": self.miss_times,
             "control_periods": (self.steps_done + self.ratio - 1) // self.ratio,
             "stale_sample_commands": self.stale_sample_commands,
             "latency_s": self.latency.summary(),

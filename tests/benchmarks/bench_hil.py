@@ -23,6 +23,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 os.environ.setdefault("CI", "1")
 
@@ -143,6 +145,19 @@ def print_noise(label: str, n: dict) -> None:
           f">5 ms {a['>5ms']:.1f}; both cores: >0.5 ms {b['>0.5ms']:.1f}, >1 ms {b['>1ms']:.1f}, >5 ms {b['>5ms']:.1f}")
 
 
+def miss_clustering(plant: dict) -> str:
+    """How the misses spread over the run: a few bad seconds (host hiccups) or everywhere."""
+    times = plant.get("deadline_miss_times_s") or []
+    seconds = max(1, int(round(plant["sim_time_s"])))
+    if not times:
+        return "misses by second: none"
+    per = np.bincount(np.minimum(np.asarray(times, dtype=int), seconds - 1), minlength=seconds)
+    worst = np.sort(per)[::-1]
+    top = int(worst[: max(1, seconds // 20)].sum())
+    return (f"misses by second: {int((per > 0).sum())} of {seconds} seconds have any, the worst second "
+            f"{int(worst[0])}, the worst 5 % of seconds {top} of {len(times)}")
+
+
 def us(v) -> str:
     return "n/a" if v is None else f"{v * 1e6:.0f} us"
 
@@ -175,6 +190,7 @@ def main() -> None:
           f"of which {p['deadline_misses_in_stalls']} inside host stalls "
           f"(outside stalls: {100 * (p['deadline_misses'] - p['deadline_misses_in_stalls']) / periods:.3f} %)")
     print(f"  sensor-to-command latency p50 {us(lat['p50'])}  p99 {us(lat['p99'])}  max {us(lat['max'])}")
+    print("  " + miss_clustering(p))
     print(f"  plant period lateness p50 {us(p['jitter_s']['p50'])} p99 {us(p['jitter_s']['p99'])}; "
           f"controller p50 {us(c['jitter_s']['p50'])} p99 {us(c['jitter_s']['p99'])}; "
           f"controller late samples {c['late_samples']}, overruns {c['loop_overruns']}")

@@ -188,7 +188,7 @@ class Pacer:
     stall it is the full stall, measured from the first missed deadline.
 
     ``warm``, if given, is called over and over during the spin instead of just reading the clock,
-    as long as another call fits before the deadline (one and a half times the last call's
+    as long as another call fits before the deadline (twice the last call's
     duration). A node passes the rehearsal of its hot path: on this VM, code that runs right
     after a 2 ms sleep takes 2 to 3 times as long as the same code run warm (caches and branch
     predictors have gone cold), and rehearsing it in the last few hundred microseconds brings
@@ -225,10 +225,12 @@ class Pacer:
         self.warm = warm
         #: opened while the pacer sleeps, for the background threads (see :class:`IdleWindow`)
         self.idle = idle
-        #: duration of the last ``warm`` call, seconds (what the next call is expected to take)
+        #: duration of the last first (cold) and later (warm) ``warm`` call of a wait, seconds
+        self.warm_first_cost = 0.0
         self.warm_cost = 0.0
-        #: ``warm`` calls made
+        #: ``warm`` calls made, and those that ended more than 20 µs after the deadline
         self.warm_calls = 0
+        self.warm_overruns = 0
 
     def deadline(self, tick: int) -> float:
         """Clock time of grid point ``tick``."""
@@ -259,19 +261,29 @@ class Pacer:
             while now < deadline:
                 now = clock()
         else:
-            # A call that once took long (a burst of frames drained) must not stop the warm-up
-            # for good: expect at most a third of the spin.
-            cost = min(self.warm_cost, self.spin_s / 3)
+            # The first call after the sleep runs cold and takes several times as long as the
+            # next ones: each kind is expected to take what it took the last time. A call that
+            # once took long (a burst of frames drained) must not stop the warm-up for good:
+            # expect at most a third of the spin.
+            cost = min(self.warm_first_cost, self.spin_s / 3)
+            first = True
             while now < deadline:
-                if deadline - now > 1.5 * cost + 10e-6:
+                if deadline - now > 2.0 * cost + 20e-6:
                     warm()
                     t = clock()
                     cost = t - now
+                    if first:
+                        self.warm_first_cost = cost
+                        first = False
+                    else:
+                        self.warm_cost = cost
                     self.warm_calls += 1
                     now = t
+                    if now > deadline + 20e-6:
+                        self.warm_overruns += 1  # this call made the wake-up late
+                    cost = min(self.warm_cost, self.spin_s / 3)
                 else:
                     now = clock()
-            self.warm_cost = cost
         late = now - deadline
         skipped = 0
         if late >= self.period_s:

@@ -57,7 +57,7 @@ class ControllerNodeConfig:
     start_wait_s: float = 10.0
     busy_poll: bool = True  # spin briefly on the socket before sleeping in select while waiting for a sample
     rehearse: bool = True  # real time: rehearse the period's hot path while the pacer spins
-    spin_s: float = 0.5e-3  # real time: how long before the period the pacer stops sleeping
+    spin_s: float = 0.6e-3  # real time: how long before the period the pacer stops sleeping
 
 
 class ControllerNode:
@@ -113,18 +113,21 @@ class ControllerNode:
     def _rehearsal(self):
         """What the pacer runs while it spins before a period (see :class:`~hil.timing.Pacer`).
 
-        First the frames already here (the mid-period sample, own echoes, status frames) are
-        taken in, for real, so that the period starts with an empty queue. Then the period's hot
-        path runs on scratch copies: the newest sample through a scratch plant codec and a scratch
-        controller codec, a copy of the firmware (its state is immutable, so the copy shares
-        nothing that the real one changes), and the command's encoding. Nothing is sent.
+        A call takes in one frame already queued (the mid-period sample, an own echo, a status
+        frame), for real, so that the period starts with an empty queue; when none is queued it
+        runs the period's hot path on scratch copies: the newest sample through a scratch plant
+        codec and a scratch controller codec, a copy of the firmware (its state is immutable, so
+        the copy shares nothing that the real one changes), and the command's encoding. Nothing
+        is sent. Each call does one bounded piece, so the pacer can tell whether the next fits.
         """
         db = self.port.codec.db
         plant_side, own_side = Codec("Plant", db=db), Codec("Controller", db=db)
         signals = ("Position", "Velocity", "Acceleration")
 
         def rehearse() -> None:
-            self._drain()
+            # A queued frame is real work: one a call, so that each call's cost stays predictable.
+            if self.port.drain(self._handle, limit=1):
+                return
             sample = self._last_sensors
             frame = plant_side.encode("PlantSensors", {k: sample[k] for k in signals})
             own_side.reset_sequence()
@@ -287,6 +290,8 @@ class ControllerNode:
             "loop_overruns": self.overruns,
             "late_samples": self.late_samples,
             "jitter_s": pacer.stats.summary() if pacer is not None else None,
+            "rehearsals": pacer.warm_calls if pacer is not None else 0,
+            "rehearsal_overruns": pacer.warm_overruns if pacer is not None else 0,
             "work_s": self.work.summary(),
             "background_threads_idle": getattr(self, "background_threads", 0),
             "skipped_periods": pacer.missed if pacer is not None else 0,

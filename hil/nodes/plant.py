@@ -70,7 +70,7 @@ class PlantNodeConfig:
     busy_poll: bool = True  # spin briefly on the socket before sleeping in select while waiting for a reply
     start_wait_s: float = 10.0  # lockstep: how long to wait for the controller's first reply
     rehearse: bool = True  # real time: rehearse the step's hot path while the pacer spins
-    spin_s: float = 0.5e-3  # real time: how long before a step the pacer stops sleeping
+    spin_s: float = 0.6e-3  # real time: how long before a step the pacer stops sleeping
 
 
 class PlantNode:
@@ -155,15 +155,21 @@ class PlantNode:
     def _rehearsal(self):
         """What the pacer runs while it spins before a step (see :class:`~hil.timing.Pacer`).
 
-        First the frames already here are taken in, for real. Then the step's hot path runs on
-        scratch copies: the sensor frame's encoding, a command through a scratch controller codec
-        and this node's decoding, and one RK4 step of a copy of the plant. Nothing is sent.
+        A call takes in one frame already queued, for real; when none is queued it runs the step's
+        hot path on scratch copies: the sensor frame's encoding, a command through a scratch
+        controller codec and this node's decoding, and one RK4 step of a copy of the plant.
+        Nothing is sent. Each call does one bounded piece, so the pacer can tell whether the next
+        fits.
         """
         db = self.port.codec.db
         own_side, controller_side = Codec("Plant", db=db), Codec("Controller", db=db)
 
         def rehearse() -> None:
-            self._drain(self.steps_done)
+            clock = self.clock
+            step = self.steps_done
+            # A queued frame is real work: one a call, so that each call's cost stays predictable.
+            if self.port.drain(lambda d: self._handle(d, step, clock(), None), limit=1):
+                return
             plant = copy.copy(self.plant)
             x, v, a = plant.sensors()
             own_side.encode("PlantSensors", {"Position": x, "Velocity": v, "Acceleration": a})
@@ -412,6 +418,8 @@ class PlantNode:
             "background_threads_idle": getattr(self, "background_threads", 0),
             "lockstep_step_s": self.step_time.summary() if self.cfg.lockstep else None,
             "jitter_s": pacer.stats.summary() if pacer is not None else None,
+            "rehearsals": pacer.warm_calls if pacer is not None else 0,
+            "rehearsal_overruns": pacer.warm_overruns if pacer is not None else 0,
             "skipped_steps": pacer.missed if pacer is not None else 0,
             "watchdog_trips": self.watchdog_trips,
             "watchdog_recoveries": self.recoveries,

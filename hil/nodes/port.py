@@ -83,11 +83,18 @@ class BusPort:
             self.received[name] = self.received.get(name, 0) + 1
         return decoded
 
-    def drain(self, handle: Callable[[tuple[str, dict]], object]) -> None:
-        """Hand every frame already received and accepted to ``handle``, without waiting."""
-        while (decoded := self.poll(0.0)) is not EMPTY:
+    def drain(self, handle: Callable[[tuple[str, dict]], object], limit: int | None = None) -> int:
+        """Hand every frame already received and accepted to ``handle``, without waiting.
+
+        ``limit``: take at most this many frames (the rest stay queued for the next call).
+        Returns how many frames were taken (accepted or not).
+        """
+        n = 0
+        while (limit is None or n < limit) and (decoded := self.poll(0.0)) is not EMPTY:
+            n += 1
             if decoded is not None:
                 handle(decoded)
+        return n
 
     def wait_for(self, handle: Callable[[tuple[str, dict]], bool], deadline: float, busy_poll: bool) -> bool:
         """Hand accepted frames to ``handle`` until it returns True (True) or ``deadline`` passes (False).

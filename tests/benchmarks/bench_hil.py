@@ -194,6 +194,8 @@ def main() -> None:
     print(f"  plant period lateness p50 {us(p['jitter_s']['p50'])} p99 {us(p['jitter_s']['p99'])}; "
           f"controller p50 {us(c['jitter_s']['p50'])} p99 {us(c['jitter_s']['p99'])}; "
           f"controller late samples {c['late_samples']}, overruns {c['loop_overruns']}")
+    print(f"  rehearsals that made a wake-up late (> 20 us): plant {p['rehearsal_overruns']} of {p['rehearsals']}, "
+          f"controller {c['rehearsal_overruns']} of {c['rehearsals']}")
     print(f"  work per step: plant p50 {us(p['work_s']['p50'])} p99 {us(p['work_s']['p99'])}; "
           f"controller p50 {us(c['work_s']['p50'])} p99 {us(c['work_s']['p99'])}")
     result["realtime"] = {"deadline_miss_percent": 100 * p["deadline_misses"] / periods,

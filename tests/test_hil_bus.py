@@ -100,7 +100,29 @@ def test_lockstep_demo_is_deterministic(tmp_path):
 # ---------------------------------------------------------------------------------------- 2
 
 
+# A real-time run with more deadline misses than this had the host in one of its bad phases (calm
+# runs have well under 1 %): its tracking says nothing of the loop, and the run is made once more.
+BAD_HOST_MISS_FRACTION = 0.02
+
+
+def _bad_host_phase(plant_report: dict) -> bool:
+    misses = plant_report["deadline_misses"] / max(1, plant_report["control_periods"])
+    if misses > BAD_HOST_MISS_FRACTION:
+        print(f"host in a bad phase: {100 * misses:.1f} % deadline misses "
+              f"({plant_report['deadline_misses_in_stalls']} in stalls); running once more")
+        return True
+    return False
+
+
 def test_realtime_demo_tracks_like_lockstep_and_loses_no_frame(tmp_path, lockstep_reference):
+    ratio, p = _realtime_run(tmp_path / "1", lockstep_reference)
+    if ratio > 1.5 and _bad_host_phase(p):
+        ratio, p = _realtime_run(tmp_path / "2", lockstep_reference)
+    assert ratio <= 1.5
+
+
+def _realtime_run(tmp_path, lockstep_reference):
+    tmp_path.mkdir(parents=True)
     run_dir, csv = tmp_path / "reports", tmp_path / "rt.csv"
     run = run_hil(["demo", "--duration", REFERENCE_S, "--export", csv, "--report-dir", run_dir, *RERUN_OFF],
                   timeout=180)
@@ -115,7 +137,6 @@ def test_realtime_demo_tracks_like_lockstep_and_loses_no_frame(tmp_path, lockste
           f"({p['deadline_misses_in_stalls']} in stalls); latency p50 {lat['p50'] * 1e6:.0f} us, "
           f"p99 {lat['p99'] * 1e6:.0f} us, max {lat['max'] * 1e3:.2f} ms; watchdog trips {len(p['watchdog_trips'])}, "
           f"controller late samples {c['late_samples']}, stale events {c['stale_sensor_events']}")
-    assert rms_rt <= 1.5 * rms_ls
     for kind, rep in reports.items():
         codec = rep["bus"]["codec"]
         assert {r: codec[r] for r in REJECT_REASONS if codec[r]} == {}, (kind, codec)
@@ -126,6 +147,7 @@ def test_realtime_demo_tracks_like_lockstep_and_loses_no_frame(tmp_path, lockste
     print(f"ValveCommand sent {sent_cmd} received {got_cmd}; PlantSensors sent {sent_sens} received {got_sens}")
     assert 0 <= sent_cmd - got_cmd <= 2
     assert 0 <= sent_sens - got_sens <= 2
+    return rms_rt / rms_ls, p
 
 
 # ---------------------------------------------------------------------------------------- 4
@@ -207,6 +229,14 @@ def _receive_until(bus, capture, t_end):
 
 
 def test_injected_frames_are_counted_per_reason_and_do_not_disturb_the_loop(tmp_path, lockstep_reference):
+    ratio, p = _injection_run(tmp_path / "1", lockstep_reference)
+    if ratio > 1.5 and _bad_host_phase(p):
+        ratio, p = _injection_run(tmp_path / "2", lockstep_reference)
+    assert ratio <= 1.5
+
+
+def _injection_run(tmp_path, lockstep_reference):
+    tmp_path.mkdir(parents=True)
     duration = 12.0
     port = fresh_port()
     run_dir, csv = tmp_path / "reports", tmp_path / "injected.csv"
@@ -298,7 +328,7 @@ def test_injected_frames_are_counted_per_reason_and_do_not_disturb_the_loop(tmp_
     assert [t for t, s in p["state_changes"] if s == "FailSafe"] == [trip["t"] for trip in p["watchdog_trips"]]
     for rep in (p, c):
         assert rep["exit_status"] == 0
-    assert rms_inj <= 1.5 * rms_ref
+    return rms_inj / rms_ref, p
 
 
 # ---------------------------------------------------------------------------------------- 5

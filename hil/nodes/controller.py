@@ -48,7 +48,10 @@ class ControllerNodeConfig:
     stale_after_periods: int = 4
     failsafe_voltage_v: float = 0.0
     sample_max_age_s: float = 0.5e-3
-    sample_window_s: float = 0.7e-3  # from the start of the period
+    # How long into the period the node waits for the period's sample before it runs with the
+    # older one: a command computed then (about 0.1 ms of work) still reaches the plant before the
+    # plant's deadline, 1.1 ms into the period at 800/400 Hz.
+    sample_window_s: float = 0.95e-3
     # Wake this long before the period starts, to take in the frames already queued (own echoes,
     # status frames, the previous sample) before the period's sample arrives: then that sample is
     # handled the moment it comes, and the command goes straight out.

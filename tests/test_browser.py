@@ -58,7 +58,8 @@ def test_paper_panels_show_data(screenshot):
     # loading screen, or panels without data, have (almost) none.
     chromatic = (img.max(axis=2) - img.min(axis=2)) > 60
     x0, x1 = int(w * 0.14), int(w * 0.53)
-    bands = np.linspace(int(h * 0.05), int(h * 0.82), 5).astype(int)
+    # the column of four panels spans 5 % to 74.5 % of the height (the time panel comes below it)
+    bands = np.linspace(int(h * 0.05), int(h * 0.745), 5).astype(int)
     counts = [int(chromatic[a:b, x0:x1].sum()) for a, b in zip(bands[:-1], bands[1:], strict=True)]
     assert all(c > 300 for c in counts), f"coloured pixels per paper panel: {counts}"
     # The series colours of the blueprint are there: x (blue) over x_d (orange), which it hides

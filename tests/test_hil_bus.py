@@ -114,11 +114,16 @@ def _bad_host_phase(plant_report: dict) -> bool:
     return False
 
 
+def _tracking_ratio(run, tmp_path, lockstep_reference) -> float:
+    """RMS of a real-time ``run`` over the lockstep one; run once more after a bad host phase."""
+    ratio, plant = run(tmp_path / "1", lockstep_reference)
+    if ratio > 1.5 and _bad_host_phase(plant):
+        ratio, plant = run(tmp_path / "2", lockstep_reference)
+    return ratio
+
+
 def test_realtime_demo_tracks_like_lockstep_and_loses_no_frame(tmp_path, lockstep_reference):
-    ratio, p = _realtime_run(tmp_path / "1", lockstep_reference)
-    if ratio > 1.5 and _bad_host_phase(p):
-        ratio, p = _realtime_run(tmp_path / "2", lockstep_reference)
-    assert ratio <= 1.5
+    assert _tracking_ratio(_realtime_run, tmp_path, lockstep_reference) <= 1.5
 
 
 def _realtime_run(tmp_path, lockstep_reference):
@@ -229,10 +234,7 @@ def _receive_until(bus, capture, t_end):
 
 
 def test_injected_frames_are_counted_per_reason_and_do_not_disturb_the_loop(tmp_path, lockstep_reference):
-    ratio, p = _injection_run(tmp_path / "1", lockstep_reference)
-    if ratio > 1.5 and _bad_host_phase(p):
-        ratio, p = _injection_run(tmp_path / "2", lockstep_reference)
-    assert ratio <= 1.5
+    assert _tracking_ratio(_injection_run, tmp_path, lockstep_reference) <= 1.5
 
 
 def _injection_run(tmp_path, lockstep_reference):

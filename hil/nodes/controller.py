@@ -262,18 +262,11 @@ class ControllerNode:
         The plant sends its first sample only once it has heard this heartbeat, so the two nodes
         can be started in either order.
         """
-        clock = self.clock
-        end = clock() + timeout
-        cycle = self.heartbeat_timer.cycle_s
         self._fresh = False
-        while True:
-            self._heartbeat()
-            now = clock()
-            if now >= end:
-                raise NodeFailure(f"lockstep: no sensor frame within {timeout:g} s: "
-                                  "the plant is not publishing on this bus")
-            if self._wait_sample(min(end, now + cycle)):
-                return
+        if not self.port.heartbeat_until(self._heartbeat, self._handle, timeout, self.heartbeat_timer.cycle_s,
+                                         self.cfg.busy_poll):
+            raise NodeFailure(f"lockstep: no sensor frame within {timeout:g} s: "
+                              "the plant is not publishing on this bus")
 
     # ------------------------------------------------------------------ results
 

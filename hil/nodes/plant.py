@@ -376,21 +376,14 @@ class PlantNode:
         two nodes started by hand, in either order, cannot otherwise know.
         """
         clock = self.clock
-        end = clock() + timeout
-        cycle = self.heartbeat_timer.cycle_s
 
         def heard(decoded) -> bool:
             self._handle(decoded, 0, clock(), None)
             return decoded[0] == "ControllerHeartbeat"
 
-        while True:
-            self._heartbeat()
-            now = clock()
-            if now >= end:
-                raise NodeFailure(f"lockstep: no controller heartbeat within {timeout:g} s: "
-                                  "the controller is not answering on this bus")
-            if self.port.wait_for(heard, min(end, now + cycle), busy_poll=False):
-                return
+        if not self.port.heartbeat_until(self._heartbeat, heard, timeout, self.heartbeat_timer.cycle_s):
+            raise NodeFailure(f"lockstep: no controller heartbeat within {timeout:g} s: "
+                              "the controller is not answering on this bus")
 
     # ------------------------------------------------------------------ results
 

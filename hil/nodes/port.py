@@ -113,6 +113,21 @@ class BusPort:
             if decoded and handle(decoded):
                 return True
 
+    def heartbeat_until(self, heartbeat: Callable[[], object], handle: Callable[[tuple[str, dict]], bool],
+                        timeout: float, cycle: float, busy_poll: bool = False) -> bool:
+        """Call ``heartbeat`` every ``cycle`` s and hand frames to ``handle`` until it returns True
+        (True) or ``timeout`` s have passed (False): how a lockstep node announces itself until
+        the other one answers."""
+        clock = self.clock
+        end = clock() + timeout
+        while True:
+            heartbeat()
+            now = clock()
+            if now >= end:
+                return False
+            if self.wait_for(handle, min(end, now + cycle), busy_poll):
+                return True
+
     def summary(self) -> dict:
         stats = self.codec.stats.as_dict()
         return {

@@ -29,7 +29,8 @@ from ..errors import NodeFailure
 from ..record import rows_to_columns
 from ..scenario import Scenario
 from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS
-from ..timing import IdleWindow, Pacer, TimingStats, background_threads_idle
+from ..timing import Pacer, TimingStats
+from .pacing import pacer_summary, start_pacer
 from .port import BusPort, CycleTimer, RateMeter
 
 LOG = logging.getLogger(__name__)
@@ -87,6 +88,7 @@ class ControllerNode:
         self.late_samples = 0  # periods that had to use an older sample
         self.plant_state = None
         self.pacer: Pacer | None = None
+        self.background_threads = 0  # threads put under SCHED_IDLE when the real-time loop started
         self.rate = RateMeter(port, codec.bitrate)
         self.state_changes: list[tuple[float, str]] = [(0.0, BOOTING)]
         self._reported_state = BOOTING
@@ -211,11 +213,9 @@ class ControllerNode:
         cfg, clock = self.cfg, self.clock
         start = cfg.epoch if cfg.epoch is not None else clock() + 0.05
         lead = cfg.drain_lead_s
-        idle = IdleWindow(clock)
-        self.tel.pace_with(idle)  # telemetry works while this loop sleeps
-        self.background_threads = background_threads_idle(idle.loop_tid)
-        self.pacer = pacer = Pacer(self.T, spin_s=cfg.spin_s, start=start - self.T - lead, clock=clock,
-                                   warm=self._rehearsal() if cfg.rehearse else None, idle=idle)
+        self.pacer, self.background_threads = start_pacer(
+            self.T, start - lead, cfg.spin_s, clock, self._rehearsal() if cfg.rehearse else None, self.tel)
+        pacer = self.pacer
         wall_offset = time.time() - clock()  # python-can stamps frames on the time.time() scale
         k = 0
         while k < self.n_steps:
@@ -285,11 +285,8 @@ class ControllerNode:
             "stale_sensor_events": self.app.stale_events,
             "loop_overruns": self.overruns,
             "late_samples": self.late_samples,
-            "jitter_s": pacer.stats.summary() if pacer is not None else None,
-            "rehearsals": pacer.warm_calls if pacer is not None else 0,
-            "rehearsal_overruns": pacer.warm_overruns if pacer is not None else 0,
+            **pacer_summary(pacer, self.background_threads),
             "work_s": self.work.summary(),
-            "background_threads_idle": getattr(self, "background_threads", 0),
             "skipped_periods": pacer.missed if pacer is not None else 0,
             "plant_state": self.plant_state,
             "bus": self.port.summary(),

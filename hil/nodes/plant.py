@@ -43,7 +43,8 @@ from ..plant.model import Plant, PlantState
 from ..record import rows_to_columns
 from ..scenario import Scenario
 from ..telemetry.blueprint import PLANT, PLANT_SIGNALS
-from ..timing import IdleWindow, Pacer, TimingStats, background_threads_idle
+from ..timing import Pacer, TimingStats
+from .pacing import pacer_summary, start_pacer
 from .port import BusPort, CycleTimer, RateMeter
 
 LOG = logging.getLogger(__name__)
@@ -114,6 +115,7 @@ class PlantNode:
         self.work = TimingStats()  # real time: busy time of a step, waiting for the command excluded
         self.step_time = TimingStats()  # lockstep: wall time of a control step, sample to sample
         self.pacer: Pacer | None = None
+        self.background_threads = 0  # threads put under SCHED_IDLE when the real-time loop started
         self.controller_state = None
         self.rows: list[tuple] = []
         self.steps_done = 0
@@ -289,12 +291,9 @@ class PlantNode:
         cfg = self.cfg
         clock = self.clock
         start = cfg.epoch if cfg.epoch is not None else clock() + 0.05
-        # The pacer's first wait returns at grid point 1; start one period early so step 0 is at `start`.
-        idle = IdleWindow(clock)
-        self.tel.pace_with(idle)  # telemetry works while this loop sleeps
-        self.background_threads = background_threads_idle(idle.loop_tid)
-        self.pacer = pacer = Pacer(self.h, spin_s=cfg.spin_s, start=start - self.h, clock=clock,
-                                   warm=self._rehearsal() if cfg.rehearse else None, idle=idle)
+        self.pacer, self.background_threads = start_pacer(  # step 0 at `start`
+            self.h, start, cfg.spin_s, clock, self._rehearsal() if cfg.rehearse else None, self.tel)
+        pacer = self.pacer
         ratio = self.ratio
         step = 0
         while step < self.n_steps:
@@ -408,11 +407,8 @@ class PlantNode:
             "stale_sample_commands": self.stale_sample_commands,
             "latency_s": self.latency.summary(),
             "work_s": self.work.summary(),
-            "background_threads_idle": getattr(self, "background_threads", 0),
             "lockstep_step_s": self.step_time.summary() if self.cfg.lockstep else None,
-            "jitter_s": pacer.stats.summary() if pacer is not None else None,
-            "rehearsals": pacer.warm_calls if pacer is not None else 0,
-            "rehearsal_overruns": pacer.warm_overruns if pacer is not None else 0,
+            **pacer_summary(pacer, self.background_threads),
             "skipped_steps": pacer.missed if pacer is not None else 0,
             "watchdog_trips": self.watchdog_trips,
             "watchdog_recoveries": self.recoveries,

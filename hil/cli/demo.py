@@ -84,7 +84,8 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
                    + (f", command later than {wait * 1e3:.2f} ms after its sample" if wait and p["mode"] == "realtime"
                       else "") + "), "
                    f"{p['deadline_misses_in_stalls']} during host stalls; "
-                   f"stale-sample commands {p['stale_sample_commands']}")
+                   f"late commands applied {p['late_commands']}; "
+                   f"on time but taken in late by a held-up plant {p['late_pickups']}")
         lat = p["latency_s"]
         out.append(f"sensor-to-command latency: p50 {_us(lat, 'p50')}, p99 {_us(lat, 'p99')}, max {_us(lat, 'max')}")
         if p.get("jitter_s"):

@@ -4,7 +4,8 @@ Real time (the default): a 400 Hz loop on the wall clock. Each period it takes t
 sensor sample; a sample counts as this period's when it arrived at most ``sample_max_age_s`` before
 the period began, otherwise the node waits up to ``sample_window_s`` for one (the plant publishes at
 twice the control rate, on a grid shared through ``epoch``, so this picks the sample taken at the
-start of the period, and the plant gets its command within the same plant step). Then
+start of the period, and the plant gets its command within the same plant step). Arrival is the
+frame's receive timestamp (:meth:`BusPort.arrival`). Then
 :meth:`FirmwareApp.update` decides the command, which is sent at once. If no valid sample comes for
 ``stale_after_periods`` periods the firmware outputs its fail-safe voltage and reports a stale-sensor
 fault (see :mod:`firmware_sim.app`).
@@ -48,7 +49,11 @@ class ControllerNodeConfig:
     compensation: bool | None = None  # None: as the scenario says
     stale_after_periods: int = 4
     failsafe_voltage_v: float = 0.0
-    sample_max_age_s: float = 0.5e-3
+    # On a shared grid the period's sample is sent at or after the period starts; the one before
+    # it is the previous plant step's, and a plant step that the host held up can bring that one
+    # to within a fraction of a millisecond of the period start. The margin covers only reading
+    # the timestamp against this node's clock, so that sample is not taken for this period's.
+    sample_max_age_s: float = 0.1e-3
     # How long into the period the node waits for the period's sample before it runs with the
     # older one: a command computed then (about 0.1 ms of work) still reaches the plant before the
     # plant's deadline, 1.1 ms into the period at 800/400 Hz.
@@ -93,7 +98,7 @@ class ControllerNode:
         self.state_changes: list[tuple[float, str]] = [(0.0, BOOTING)]
         self._reported_state = BOOTING
         self._fresh = False  # a sample arrived since the last period's command
-        self._sample_stamp = 0.0
+        self._sample_arrival = 0.0  # when the newest sample reached this node, on its clock
         self._last_sensors = {"Position": 0.0, "Velocity": 0.0, "Acceleration": 0.0}
         self._main = telemetry.group(CONTROLLER, CONTROLLER_SIGNALS[:6])
         self._timing = telemetry.group(CONTROLLER, CONTROLLER_SIGNALS[6:])
@@ -106,11 +111,16 @@ class ControllerNode:
             self.app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], int(sig["E2E_Counter"]))
             self._last_sensors = sig
             self._fresh = True
-            self._sample_stamp = self.port.last_timestamp
+            self._sample_arrival = self.port.arrival(self.clock())
             return True
         if name == "PlantHeartbeat":
             self.plant_state = int(sig["NodeState"])
         return False
+
+    def _has_sample_since(self, period_start: float) -> bool:
+        """Whether a sample came since the last command and is this period's: it reached the node
+        at most ``sample_max_age_s`` before ``period_start`` (by its receive timestamp)."""
+        return self._fresh and self._sample_arrival >= period_start - self.cfg.sample_max_age_s
 
     def _drain(self) -> None:
         self.port.drain(self._handle)
@@ -216,7 +226,6 @@ class ControllerNode:
         self.pacer, self.background_threads = start_pacer(
             self.T, start - lead, cfg.spin_s, clock, self._rehearsal() if cfg.rehearse else None, self.tel)
         pacer = self.pacer
-        wall_offset = time.time() - clock()  # python-can stamps frames on the time.time() scale
         k = 0
         while k < self.n_steps:
             skipped = pacer.wait()
@@ -228,9 +237,8 @@ class ControllerNode:
             period_start = pacer.deadline(pacer.tick) + lead
             woke = clock()
             self._drain()
-            this_period = self._fresh and self._sample_stamp >= period_start + wall_offset - cfg.sample_max_age_s
             waited = 0.0
-            if not this_period:
+            if not self._has_sample_since(period_start):
                 wait_start = clock()
                 if not self._wait_sample(period_start + cfg.sample_window_s):
                     self.late_samples += 1

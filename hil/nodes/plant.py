@@ -10,7 +10,11 @@ echoes that frame's alive counter); one that does not arrive in time is a **dead
 previous command is held. The default wait is the plant period less ``INTEGRATE_BUDGET_S``: the
 command must be in while there is still time to integrate the step it drives and publish the next
 sample on time (1.1 ms of the 1.25 ms step at 800 Hz). Sensor-to-command latency is measured from
-the send of the sensor frame to the arrival of the command that echoes it. When the host stalls
+the send of the sensor frame to the arrival of the command that echoes it. Arrival is the frame's
+receive timestamp (:meth:`BusPort.arrival`), not the moment this process got round to it: a
+command that was in the socket in time while the host held the plant up is on time (counted in
+``late_pickups``; the plant's own lateness shows in its period jitter), and one that came after the
+deadline is a miss even if the plant's wait overran and took it. When the host stalls
 the pacer skips the missed steps; the physics still integrates them, with the held voltage, so the
 plant stays on real time.
 
@@ -107,7 +111,10 @@ class PlantNode:
         self.deadline_misses = 0
         self.miss_times: list[float] = []  # sim time of each miss (the first MAX_MISS_TIMES): when they came
         self.misses_in_stalls = 0
-        self.stale_sample_commands = 0  # commands computed from an older sensor frame than the latest
+        self.late_commands = 0  # misses whose command came after the deadline, before the step was integrated
+        self.late_pickups = 0  # commands in by the deadline that the plant, held up, took in after it
+        self._cmd_echo = -1  # alive counter echoed by the newest command, and when it arrived
+        self._cmd_arrival = 0.0
         self.watchdog_trips: list[dict] = []
         self.recoveries = 0
         self.state_changes: list[tuple[float, str]] = [(0.0, BOOTING)]
@@ -136,8 +143,10 @@ class PlantNode:
             self.last_command_wall = now
             self.stalled_since_command = 0
             self.fresh = True
+            arrival = self.port.arrival(now)
+            self._cmd_echo, self._cmd_arrival = echo, arrival
             if self.sent_step[echo] >= 0:
-                self._latency_last = now - self.sent_at[echo]
+                self._latency_last = arrival - self.sent_at[echo]
                 self.latency.add(self._latency_last)
             return expect is None or echo == expect
         if name == "ControllerHeartbeat":
@@ -148,6 +157,26 @@ class PlantNode:
         """Receive until the command echoing ``expect`` arrives or ``deadline``; True if it came."""
         clock = self.clock
         return self.port.wait_for(lambda d: self._handle(d, step, clock(), expect), deadline, self.cfg.busy_poll)
+
+    def _take_command(self, step: int, counter: int, deadline: float) -> bool:
+        """Real time, at a control boundary: wait for the command echoing ``counter`` until
+        ``deadline`` and judge it by when it arrived; True if it was on time, else a deadline miss.
+
+        A command that came after the deadline is taken in all the same (it is the newest one) and
+        counted in ``late_commands``; one that was queued in time while this process was held up
+        past the deadline is on time, counted in ``late_pickups``.
+        """
+        got = self._wait_command(step, counter, deadline)
+        if not got:
+            self._drain(step)  # held up past the deadline, the plant may find the command queued
+        if self.last_command_step == step and self._cmd_echo == counter and self._cmd_arrival <= deadline:
+            if not got:
+                self.late_pickups += 1
+            return True
+        self._miss(step)
+        if self.fresh:
+            self.late_commands += 1
+        return False
 
     def _drain(self, step: int) -> None:
         """Take in everything already received, without waiting."""
@@ -317,13 +346,8 @@ class PlantNode:
             waited = 0.0
             if step % ratio == 0 and counter is not None:
                 wait_start = clock()
-                got = self._wait_command(step, counter, tick_start + self.command_wait_s)
+                self._take_command(step, counter, tick_start + self.command_wait_s)
                 waited = clock() - wait_start
-                if not got:
-                    self._miss(step)
-                    self._drain(step)
-                    if self.fresh:
-                        self.stale_sample_commands += 1
             else:
                 self._drain(step)
             now = clock()
@@ -404,7 +428,8 @@ class PlantNode:
             "deadline_misses_in_stalls": self.misses_in_stalls,
             "deadline_miss_times_s": self.miss_times,
             "control_periods": (self.steps_done + self.ratio - 1) // self.ratio,
-            "stale_sample_commands": self.stale_sample_commands,
+            "late_commands": self.late_commands,
+            "late_pickups": self.late_pickups,
             "latency_s": self.latency.summary(),
             "work_s": self.work.summary(),
             "lockstep_step_s": self.step_time.summary() if self.cfg.lockstep else None,

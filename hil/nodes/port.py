@@ -21,6 +21,8 @@ LOG = logging.getLogger(__name__)
 
 EMPTY = False  # poll() found no frame at all (None: a frame came but was not accepted)
 BUSY_POLL_S = 300e-6  # with busy polling: spin this long on the socket before sleeping in select
+MAX_STAMP_AGE_S = 1.0  # a receive timestamp older than this (or in the future) is not trusted
+STAMP_TOLERANCE_S = 1e-4  # time.time() against the kernel's stamp: read at different instants
 
 
 class BusPort:
@@ -53,6 +55,21 @@ class BusPort:
         self.frames += 1
         self.bits += Codec.frame_bits(msg)
         return msg
+
+    def arrival(self, now: float) -> float:
+        """When the last polled frame reached this node's interface, on the port's clock.
+
+        ``now`` is the port clock at the moment the frame was taken in. A node that the host held
+        up takes a queued frame late; the frame's receive timestamp (python-can's, on the
+        ``time.time()`` scale: the kernel's for udp_multicast and SocketCAN, the adapter's for
+        most hardware) still says when it came. A timestamp that is older than MAX_STAMP_AGE_S
+        or lies in the future (an interface with its own time base, a clock step) is not used:
+        the frame then counts as arriving ``now``.
+        """
+        age = time.time() - self.last_timestamp
+        if -STAMP_TOLERANCE_S <= age <= MAX_STAMP_AGE_S:
+            return now - max(age, 0.0)
+        return now
 
     def last_counter(self, msg: can.Message) -> int:
         """The alive counter of a frame this port sent (E2E profile 2: low nibble of byte 1)."""

@@ -188,7 +188,8 @@ def main() -> None:
     print(f"real time, {args.realtime_s:g} s at 400 Hz{' (SCHED_FIFO)' if args.fifo else ''}:")
     print(f"  deadline misses {p['deadline_misses']} of {periods} ({100 * p['deadline_misses'] / periods:.3f} %), "
           f"of which {p['deadline_misses_in_stalls']} inside host stalls "
-          f"(outside stalls: {100 * (p['deadline_misses'] - p['deadline_misses_in_stalls']) / periods:.3f} %)")
+          f"(outside stalls: {100 * (p['deadline_misses'] - p['deadline_misses_in_stalls']) / periods:.3f} %); "
+          f"commands on time by their frame timestamp but taken in late by a held-up plant: {p['late_pickups']}")
     print(f"  sensor-to-command latency p50 {us(lat['p50'])}  p99 {us(lat['p99'])}  max {us(lat['max'])}")
     print("  " + miss_clustering(p))
     print(f"  plant period lateness p50 {us(p['jitter_s']['p50'])} p99 {us(p['jitter_s']['p99'])}; "
@@ -200,6 +201,7 @@ def main() -> None:
           f"controller p50 {us(c['work_s']['p50'])} p99 {us(c['work_s']['p99'])}")
     result["realtime"] = {"deadline_miss_percent": 100 * p["deadline_misses"] / periods,
                           "deadline_misses": p["deadline_misses"], "in_stalls": p["deadline_misses_in_stalls"],
+                          "late_pickups": p["late_pickups"],
                           "latency_p50_s": lat["p50"], "latency_p99_s": lat["p99"], "latency_max_s": lat["max"]}
 
     runs = []

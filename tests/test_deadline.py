@@ -1,0 +1,150 @@
+"""Deadlines judged by when a frame arrived, not by when a held-up process got round to it.
+
+The receive timestamp of a frame (the kernel's on udp_multicast and SocketCAN, the adapter's on
+most hardware) says when it reached the node. A plant that the host held up past its deadline,
+with the command already queued, has no deadline miss (the command was on time: a late pickup);
+a command that came after the deadline is a miss even though the plant takes it in. The
+controller does not take the previous plant step's sample, delayed by a late plant, for the
+period's sample. In process, on python-can's ``virtual`` bus with the sender's timestamps kept.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import can
+import pytest
+
+from hil.bus.codec import Codec
+from hil.nodes.controller import ControllerNode, ControllerNodeConfig
+from hil.nodes.plant import PlantNode, PlantNodeConfig
+from hil.nodes.port import BusPort
+from hil.scenario import load_scenario
+from hil.telemetry.recorder import NullTelemetry
+
+_channels = itertools.count()
+WAIT = 1.1e-3  # the plant's command wait at 800 Hz
+CONTROLLER = Codec("Controller")  # the peer's codec: one alive-counter sequence for a whole test
+
+
+@pytest.fixture
+def buses():
+    channel = f"deadline-{next(_channels)}"
+    node_bus = can.Bus(interface="virtual", channel=channel)
+    peer_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    yield node_bus, peer_bus
+    node_bus.shutdown()
+    peer_bus.shutdown()
+
+
+@pytest.fixture
+def plant(buses):
+    """A plant that has been through one exchange already (first calls are slow), counters at 0."""
+    node_bus, peer_bus = buses
+    node = PlantNode(PlantNodeConfig(scenario=load_scenario("paper-constant"), duration_s=1.0),
+                     BusPort(node_bus, Codec("Plant")), NullTelemetry())
+    counter = node._publish_sensors(0, node.clock())
+    _command(peer_bus, CONTROLLER, counter, time.time())
+    node._take_command(0, counter, node.clock() + 1.0)
+    assert (node.deadline_misses, node.late_pickups, node.late_commands) == (0, 0, 0)
+    node.latency = type(node.latency)()
+    return node
+
+
+def _command(peer_bus, codec: Codec, echo: int, arrived_wall: float, volts: float = 1.5) -> None:
+    msg = codec.encode("ValveCommand", {"ValveVoltage": volts, "SensorCounter": echo})
+    msg.timestamp = arrived_wall
+    peer_bus.send(msg)
+
+
+def test_plant_on_time_command_is_no_miss(buses, plant):
+    _, peer_bus = buses
+    sent = plant.clock()
+    counter = plant._publish_sensors(0, sent)
+    _command(peer_bus, CONTROLLER, counter, time.time())
+    assert plant._take_command(0, counter, sent + WAIT)
+    assert (plant.deadline_misses, plant.late_pickups, plant.late_commands) == (0, 0, 0)
+    assert plant.u_command == pytest.approx(1.5, abs=1e-3)
+
+
+def test_held_up_plant_finds_its_command_in_time(buses, plant):
+    """The command came 0.2 ms after the sample; the plant was held up until 3 ms after it."""
+    _, peer_bus = buses
+    sent = plant.clock()
+    counter = plant._publish_sensors(0, sent)
+    _command(peer_bus, CONTROLLER, counter, time.time() + 0.2e-3)
+    while plant.clock() < sent + 3e-3:
+        pass
+    assert plant._take_command(0, counter, sent + WAIT)
+    assert (plant.deadline_misses, plant.late_pickups) == (0, 1)
+    assert plant.u_command == pytest.approx(1.5, abs=1e-3)
+    # latency is the command's arrival less the sample's send, not the 3 ms of the pickup
+    assert plant.latency.summary()["max"] == pytest.approx(0.2e-3, abs=0.15e-3)
+
+
+def test_command_after_the_deadline_is_a_miss_even_when_taken_in(buses, plant):
+    _, peer_bus = buses
+    sent = plant.clock() - 2e-3  # the sample went out 2 ms ago: the deadline has passed
+    counter = plant._publish_sensors(0, sent)
+    _command(peer_bus, CONTROLLER, counter, time.time())
+    assert not plant._take_command(0, counter, sent + WAIT)
+    assert (plant.deadline_misses, plant.late_pickups, plant.late_commands) == (1, 0, 1)
+    assert plant.u_command == pytest.approx(1.5, abs=1e-3), "the late command is still the newest one"
+
+
+def test_command_for_an_older_sample_is_a_miss(buses, plant):
+    _, peer_bus = buses
+    older = plant._publish_sensors(0, plant.clock())
+    sent = plant.clock()
+    counter = plant._publish_sensors(1, sent)
+    assert counter != older
+    _command(peer_bus, CONTROLLER, older, time.time())
+    assert not plant._take_command(2, counter, sent + WAIT)
+    assert plant.deadline_misses == 1
+
+
+@pytest.mark.parametrize("stamp_offset_s", [-12.5, -3600.0, 2.0])
+def test_implausible_timestamp_counts_as_arriving_when_taken(buses, stamp_offset_s):
+    """An interface with its own time base, or a clock step: the pickup time is used."""
+    node_bus, peer_bus = buses
+    port = BusPort(node_bus, Codec("Plant"))
+    msg = Codec("Controller").encode("ValveCommand", {"ValveVoltage": 0.5, "SensorCounter": 0})
+    msg.timestamp = time.time() + stamp_offset_s
+    peer_bus.send(msg)
+    assert port.poll(0.1)[0] == "ValveCommand"
+    now = port.clock()
+    assert port.arrival(now) == now
+
+
+def test_arrival_is_the_receive_timestamp(buses):
+    node_bus, peer_bus = buses
+    port = BusPort(node_bus, Codec("Plant"))
+    msg = Codec("Controller").encode("ValveCommand", {"ValveVoltage": 0.5, "SensorCounter": 0})
+    msg.timestamp = time.time() - 0.25
+    peer_bus.send(msg)
+    assert port.poll(0.1)[0] == "ValveCommand"
+    now = port.clock()
+    assert port.arrival(now) == pytest.approx(now - 0.25, abs=5e-3)
+
+
+def test_controller_does_not_take_the_previous_plant_steps_sample(buses):
+    """The plant step before the period, held up 0.8 ms, sent its sample 0.45 ms before the
+    period start: that is not the period's sample (the node waits for the next one)."""
+    node_bus, peer_bus = buses
+    node = ControllerNode(ControllerNodeConfig(scenario=load_scenario("paper-constant"), duration_s=1.0),
+                          BusPort(node_bus, Codec("Controller")), NullTelemetry())
+    plant = Codec("Plant")
+
+    def sample(arrived_wall: float) -> None:
+        msg = plant.encode("PlantSensors", {"Position": 0.01, "Velocity": 0.0, "Acceleration": 0.0})
+        msg.timestamp = arrived_wall
+        peer_bus.send(msg)
+
+    period_start = node.clock()
+    sample(time.time() - 0.45e-3)
+    node._drain()
+    assert not node._has_sample_since(period_start)
+    sample(time.time() + 0.05e-3)  # the period's sample, sent at the period start
+    node._drain()
+    assert node._has_sample_since(period_start)

@@ -1,6 +1,7 @@
 """HIL loop over the bus: real-time deadline misses and latency, lockstep speed beside the raw RTT.
 
     python tests/benchmarks/bench_hil.py [--realtime-s 60] [--lockstep-s 60] [--fifo]
+    python tests/benchmarks/bench_hil.py --telemetry [--realtime-s 60] [--lockstep-s 30] [--pairs 2]
 
 Runs, in one go and on the same default bus (udp_multicast, interface-local group, fresh ports):
   1. a real-time `hil demo` of --realtime-s seconds: deadline misses (all, and those inside host
@@ -172,6 +173,8 @@ def main() -> None:
     ap.add_argument("--telemetry", action="store_true",
                     help="instead: telemetry off against save=file, side by side "
                          "(lockstep loop time, real-time misses)")
+    ap.add_argument("--pairs", type=int, default=2,
+                    help="with --telemetry: real-time runs off then on, this many pairs")
     args = ap.parse_args()
     result = {}
     if args.telemetry:
@@ -242,27 +245,39 @@ def telemetry_overhead(args) -> None:
     off, on = sorted(loops[False])[1], sorted(loops[True])[1]
     print(f"lockstep {args.lockstep_s:g} s, per control step (median of 3): telemetry off {off * 1e6:.1f} us, "
           f"on {on * 1e6:.1f} us -> +{100 * (on / off - 1):.1f} %")
-    misses, work = {}, {}
-    for tel in (False, True):
-        rep = demo(args.realtime_s, False, args.fifo, tel)
-        p, c = rep["plant"], rep["controller"]
-        misses[tel] = (p["deadline_misses"], p["deadline_misses_in_stalls"], p["latency_s"]["p99"])
-        work[tel] = (p["work_s"]["mean"], c["work_s"]["mean"], p["work_s"]["p99"], c["work_s"]["p99"])
-        print(f"real time {args.realtime_s:g} s, telemetry {'on ' if tel else 'off'}: deadline misses "
-              f"{misses[tel][0]} ({misses[tel][1]} in host stalls), latency p99 {us(misses[tel][2])}; "
-              f"work per step: plant mean {us(work[tel][0])} p99 {us(work[tel][2])}, "
-              f"controller mean {us(work[tel][1])} p99 {us(work[tel][3])}")
-    added_plant = 100 * (work[True][0] / work[False][0] - 1)
-    added_ctrl = 100 * (work[True][1] / work[False][1] - 1)
-    print(f"  added loop work with telemetry: plant {added_plant:+.1f} %, "
-          f"controller {added_ctrl:+.1f} %")
+    # Real time: pairs of runs, off then on, so that the host's phases hit both alike.
+    runs = {False: [], True: []}
+    for pair in range(args.pairs):
+        for tel in (False, True):
+            rep = demo(args.realtime_s, False, args.fifo, tel)
+            p, c = rep["plant"], rep["controller"]
+            r = {"misses": p["deadline_misses"], "in_stalls": p["deadline_misses_in_stalls"],
+                 "late_pickups": p["late_pickups"], "latency_p99": p["latency_s"]["p99"],
+                 "plant_late_p99": p["jitter_s"]["p99"], "controller_late_p99": c["jitter_s"]["p99"],
+                 "plant_work": p["work_s"]["mean"], "controller_work": c["work_s"]["mean"],
+                 "plant_work_p99": p["work_s"]["p99"], "controller_work_p99": c["work_s"]["p99"]}
+            runs[tel].append(r)
+            print(f"real time {args.realtime_s:g} s, pair {pair + 1}, telemetry {'on ' if tel else 'off'}: "
+                  f"deadline misses {r['misses']} ({r['in_stalls']} in host stalls; late pickups "
+                  f"{r['late_pickups']}), latency p99 {us(r['latency_p99'])}; wake-up lateness p99: plant "
+                  f"{us(r['plant_late_p99'])}, controller {us(r['controller_late_p99'])}; work per step: plant "
+                  f"mean {us(r['plant_work'])} p99 {us(r['plant_work_p99'])}, controller mean "
+                  f"{us(r['controller_work'])} p99 {us(r['controller_work_p99'])}")
+
+    def total(tel: bool, key: str) -> float:
+        return sum(r[key] for r in runs[tel])
+
+    added_plant = 100 * (total(True, "plant_work") / total(False, "plant_work") - 1)
+    added_ctrl = 100 * (total(True, "controller_work") / total(False, "controller_work") - 1)
+    print(f"  over {args.pairs} pairs: added loop work with telemetry: plant {added_plant:+.1f} %, "
+          f"controller {added_ctrl:+.1f} %; deadline misses off {total(False, 'misses'):.0f} "
+          f"against on {total(True, 'misses'):.0f}")
     print(json.dumps({"lockstep_step_off_us": off * 1e6, "lockstep_step_on_us": on * 1e6,
                       "lockstep_added_percent": 100 * (on / off - 1),
                       "realtime_work_added_percent_plant": added_plant,
                       "realtime_work_added_percent_controller": added_ctrl,
-                      "realtime_misses_off": misses[False][0], "realtime_misses_on": misses[True][0],
-                      "realtime_misses_in_stalls_off": misses[False][1],
-                      "realtime_misses_in_stalls_on": misses[True][1]}))
+                      "realtime_runs_off": runs[False], "realtime_runs_on": runs[True]}))
+
 
 if __name__ == "__main__":
     main()

@@ -163,11 +163,38 @@ def us(v) -> str:
     return "n/a" if v is None else f"{v * 1e6:.0f} us"
 
 
+def realtime_run(args, run: int) -> dict:
+    """One real-time demo of --realtime-s seconds; prints its figures, returns the main ones."""
+    rep = demo(args.realtime_s, False, args.fifo)
+    p, c = rep["plant"], rep["controller"]
+    periods = p["control_periods"]
+    lat = p["latency_s"]
+    print(f"real time, {args.realtime_s:g} s at 400 Hz{' (SCHED_FIFO)' if args.fifo else ''}, run {run + 1}:")
+    print(f"  deadline misses {p['deadline_misses']} of {periods} ({100 * p['deadline_misses'] / periods:.3f} %), "
+          f"of which {p['deadline_misses_in_stalls']} inside host stalls "
+          f"(outside stalls: {100 * (p['deadline_misses'] - p['deadline_misses_in_stalls']) / periods:.3f} %); "
+          f"commands on time by their frame timestamp but taken in late by a held-up plant: {p['late_pickups']}")
+    print(f"  sensor-to-command latency p50 {us(lat['p50'])}  p99 {us(lat['p99'])}  max {us(lat['max'])}")
+    print("  " + miss_clustering(p))
+    print(f"  plant period lateness p50 {us(p['jitter_s']['p50'])} p99 {us(p['jitter_s']['p99'])}; "
+          f"controller p50 {us(c['jitter_s']['p50'])} p99 {us(c['jitter_s']['p99'])}; "
+          f"controller late samples {c['late_samples']}, overruns {c['loop_overruns']}")
+    print(f"  rehearsals that made a wake-up late (> 20 us): plant {p['rehearsal_overruns']} of {p['rehearsals']}, "
+          f"controller {c['rehearsal_overruns']} of {c['rehearsals']}")
+    print(f"  work per step: plant p50 {us(p['work_s']['p50'])} p99 {us(p['work_s']['p99'])}; "
+          f"controller p50 {us(c['work_s']['p50'])} p99 {us(c['work_s']['p99'])}")
+    return {"deadline_miss_percent": 100 * p["deadline_misses"] / periods,
+            "deadline_misses": p["deadline_misses"], "in_stalls": p["deadline_misses_in_stalls"],
+            "late_pickups": p["late_pickups"],
+            "latency_p50_s": lat["p50"], "latency_p99_s": lat["p99"], "latency_max_s": lat["max"]}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--realtime-s", type=float, default=60.0)
     ap.add_argument("--lockstep-s", type=float, default=60.0)
     ap.add_argument("--rtt-n", type=int, default=4000)
+    ap.add_argument("--realtime-runs", type=int, default=1, help="real-time runs, one after the other")
     ap.add_argument("--lockstep-runs", type=int, default=3, help="lockstep runs, one after the other")
     ap.add_argument("--fifo", action="store_true", help="SCHED_FIFO in both nodes (real-time run)")
     ap.add_argument("--telemetry", action="store_true",
@@ -184,28 +211,14 @@ def main() -> None:
     noise = host_noise()
     print_noise("before", noise)
     result["host_noise_before"] = noise
-    rep = demo(args.realtime_s, False, args.fifo)
-    p, c = rep["plant"], rep["controller"]
-    periods = p["control_periods"]
-    lat = p["latency_s"]
-    print(f"real time, {args.realtime_s:g} s at 400 Hz{' (SCHED_FIFO)' if args.fifo else ''}:")
-    print(f"  deadline misses {p['deadline_misses']} of {periods} ({100 * p['deadline_misses'] / periods:.3f} %), "
-          f"of which {p['deadline_misses_in_stalls']} inside host stalls "
-          f"(outside stalls: {100 * (p['deadline_misses'] - p['deadline_misses_in_stalls']) / periods:.3f} %); "
-          f"commands on time by their frame timestamp but taken in late by a held-up plant: {p['late_pickups']}")
-    print(f"  sensor-to-command latency p50 {us(lat['p50'])}  p99 {us(lat['p99'])}  max {us(lat['max'])}")
-    print("  " + miss_clustering(p))
-    print(f"  plant period lateness p50 {us(p['jitter_s']['p50'])} p99 {us(p['jitter_s']['p99'])}; "
-          f"controller p50 {us(c['jitter_s']['p50'])} p99 {us(c['jitter_s']['p99'])}; "
-          f"controller late samples {c['late_samples']}, overruns {c['loop_overruns']}")
-    print(f"  rehearsals that made a wake-up late (> 20 us): plant {p['rehearsal_overruns']} of {p['rehearsals']}, "
-          f"controller {c['rehearsal_overruns']} of {c['rehearsals']}")
-    print(f"  work per step: plant p50 {us(p['work_s']['p50'])} p99 {us(p['work_s']['p99'])}; "
-          f"controller p50 {us(c['work_s']['p50'])} p99 {us(c['work_s']['p99'])}")
-    result["realtime"] = {"deadline_miss_percent": 100 * p["deadline_misses"] / periods,
-                          "deadline_misses": p["deadline_misses"], "in_stalls": p["deadline_misses_in_stalls"],
-                          "late_pickups": p["late_pickups"],
-                          "latency_p50_s": lat["p50"], "latency_p99_s": lat["p99"], "latency_max_s": lat["max"]}
+    result["realtime"] = []
+    for run in range(args.realtime_runs):
+        result["realtime"].append(realtime_run(args, run))
+    if args.realtime_runs > 1:
+        pct = sorted(r["deadline_miss_percent"] for r in result["realtime"])
+        p99 = sorted(r["latency_p99_s"] for r in result["realtime"])
+        print(f"real time, {args.realtime_runs} runs: deadline misses median {pct[len(pct) // 2]:.3f} % "
+              f"({pct[0]:.3f} to {pct[-1]:.3f} %), latency p99 median {us(p99[len(p99) // 2])}")
 
     runs = []
     for i in range(args.lockstep_runs):

@@ -128,23 +128,43 @@ def test_arrival_is_the_receive_timestamp(buses):
     assert port.arrival(now) == pytest.approx(now - 0.25, abs=5e-3)
 
 
-def test_controller_does_not_take_the_previous_plant_steps_sample(buses):
-    """The plant step before the period, held up 0.8 ms, sent its sample 0.45 ms before the
-    period start: that is not the period's sample (the node waits for the next one)."""
-    node_bus, peer_bus = buses
-    node = ControllerNode(ControllerNodeConfig(scenario=load_scenario("paper-constant"), duration_s=1.0),
+def _controller(node_bus, epoch):
+    return ControllerNode(ControllerNodeConfig(scenario=load_scenario("paper-constant"), duration_s=1.0, epoch=epoch),
                           BusPort(node_bus, Codec("Controller")), NullTelemetry())
+
+
+def _sample(peer_bus, plant: Codec, arrived_wall: float) -> None:
+    msg = plant.encode("PlantSensors", {"Position": 0.01, "Velocity": 0.0, "Acceleration": 0.0})
+    msg.timestamp = arrived_wall
+    peer_bus.send(msg)
+
+
+def test_controller_does_not_take_the_previous_plant_steps_sample(buses):
+    """Shared grid: the plant step before the period, held up 0.95 ms, sent its sample 0.3 ms
+    before the period start. That is not the period's sample (the node waits for the next one)."""
+    node_bus, peer_bus = buses
+    node = _controller(node_bus, epoch=time.perf_counter())
     plant = Codec("Plant")
-
-    def sample(arrived_wall: float) -> None:
-        msg = plant.encode("PlantSensors", {"Position": 0.01, "Velocity": 0.0, "Acceleration": 0.0})
-        msg.timestamp = arrived_wall
-        peer_bus.send(msg)
-
     period_start = node.clock()
-    sample(time.time() - 0.45e-3)
+    _sample(peer_bus, plant, time.time() - 0.3e-3)
     node._drain()
     assert not node._has_sample_since(period_start)
-    sample(time.time() + 0.05e-3)  # the period's sample, sent at the period start
+    _sample(peer_bus, plant, time.time() + 0.05e-3)  # the period's sample, sent at the period start
     node._drain()
     assert node._has_sample_since(period_start)
+
+
+def test_controller_alone_takes_a_sample_of_unknown_phase(buses):
+    """No shared grid: a sample 0.3 ms old is the period's, since the next one (0.95 ms later)
+    would come after the 0.95 ms window; one older than a sensor cycle less the window is not."""
+    node_bus, peer_bus = buses
+    node = _controller(node_bus, epoch=None)
+    plant = Codec("Plant")
+    period_start = node.clock()
+    _sample(peer_bus, plant, time.time() - 0.3e-3)
+    node._drain()
+    assert node._has_sample_since(period_start)
+    node._fresh = False  # the period's command went out
+    _sample(peer_bus, plant, time.time() - 0.6e-3)
+    node._drain()
+    assert not node._has_sample_since(period_start)

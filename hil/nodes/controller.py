@@ -49,10 +49,13 @@ class ControllerNodeConfig:
     compensation: bool | None = None  # None: as the scenario says
     stale_after_periods: int = 4
     failsafe_voltage_v: float = 0.0
-    # On a shared grid the period's sample is sent at or after the period starts; the one before
-    # it is the previous plant step's, and a plant step that the host held up can bring that one
-    # to within a fraction of a millisecond of the period start. The margin covers only reading
-    # the timestamp against this node's clock, so that sample is not taken for this period's.
+    # On a shared grid (``epoch``) the period's sample is sent at or after the period starts; the
+    # one before it is the previous plant step's, and a plant step that the host held up can bring
+    # that one to within a fraction of a millisecond of the period start. The margin covers only
+    # reading the timestamp against this node's clock, so that sample is not taken for this
+    # period's. Without a shared grid (the plant's phase unknown) the node widens it to one sensor
+    # cycle less ``sample_window_s`` (0.4 ms at 1.25 ms and 0.95 ms), so that either the newest
+    # sample or the next one is always taken within the window.
     sample_max_age_s: float = 0.1e-3
     # How long into the period the node waits for the period's sample before it runs with the
     # older one: a command computed then (about 0.1 ms of work) still reaches the plant before the
@@ -80,6 +83,8 @@ class ControllerNode:
             params=s.controller_params(cfg.compensation), trajectory=s.trajectory(),
             stale_after_periods=cfg.stale_after_periods, failsafe_voltage_v=cfg.failsafe_voltage_v))
         self.T = s.control_dt
+        self.sample_max_age_s = cfg.sample_max_age_s if cfg.epoch is not None else max(
+            cfg.sample_max_age_s, port.codec.cycle_time_s("PlantSensors") - cfg.sample_window_s + cfg.sample_max_age_s)
         self.n_steps = int(round(cfg.duration_s / self.T))
         codec = port.codec
         self.status_timer = CycleTimer(codec.cycle_time_s("ControllerStatus"), self.T, cfg.lockstep)
@@ -119,8 +124,9 @@ class ControllerNode:
 
     def _has_sample_since(self, period_start: float) -> bool:
         """Whether a sample came since the last command and is this period's: it reached the node
-        at most ``sample_max_age_s`` before ``period_start`` (by its receive timestamp)."""
-        return self._fresh and self._sample_arrival >= period_start - self.cfg.sample_max_age_s
+        at most ``sample_max_age_s`` (see :class:`ControllerNodeConfig`) before ``period_start``,
+        by its receive timestamp."""
+        return self._fresh and self._sample_arrival >= period_start - self.sample_max_age_s
 
     def _drain(self) -> None:
         self.port.drain(self._handle)

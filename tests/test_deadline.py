@@ -133,9 +133,10 @@ def _controller(node_bus, epoch):
                           BusPort(node_bus, Codec("Controller")), NullTelemetry())
 
 
-def _sample(peer_bus, plant: Codec, arrived_wall: float) -> None:
+def _sample(peer_bus, plant: Codec, node, period_start: float, offset_s: float) -> None:
+    """A sensor frame stamped as arriving ``offset_s`` after ``period_start`` (node clock)."""
     msg = plant.encode("PlantSensors", {"Position": 0.01, "Velocity": 0.0, "Acceleration": 0.0})
-    msg.timestamp = arrived_wall
+    msg.timestamp = time.time() - (node.clock() - period_start) + offset_s
     peer_bus.send(msg)
 
 
@@ -146,25 +147,44 @@ def test_controller_does_not_take_the_previous_plant_steps_sample(buses):
     node = _controller(node_bus, epoch=time.perf_counter())
     plant = Codec("Plant")
     period_start = node.clock()
-    _sample(peer_bus, plant, time.time() - 0.3e-3)
+    _sample(peer_bus, plant, node, period_start, -0.3e-3)
     node._drain()
     assert not node._has_sample_since(period_start)
-    _sample(peer_bus, plant, time.time() + 0.05e-3)  # the period's sample, sent at the period start
+    _sample(peer_bus, plant, node, period_start, 0.05e-3)  # the period's sample, sent at the period start
     node._drain()
     assert node._has_sample_since(period_start)
 
 
-def test_controller_alone_takes_a_sample_of_unknown_phase(buses):
-    """No shared grid: a sample 0.3 ms old is the period's, since the next one (0.95 ms later)
-    would come after the 0.95 ms window; one older than a sensor cycle less the window is not."""
+def test_controller_alone_takes_the_newest_sample_of_unknown_phase(buses):
+    """No shared grid: the newest sample is the period's while it is at most one sensor cycle
+    (1.25 ms in the DBC) plus the margin old; an older one means the sensor stream paused."""
     node_bus, peer_bus = buses
     node = _controller(node_bus, epoch=None)
     plant = Codec("Plant")
     period_start = node.clock()
-    _sample(peer_bus, plant, time.time() - 0.3e-3)
+    _sample(peer_bus, plant, node, period_start, -1.2e-3)
     node._drain()
     assert node._has_sample_since(period_start)
     node._fresh = False  # the period's command went out
-    _sample(peer_bus, plant, time.time() - 0.6e-3)
+    _sample(peer_bus, plant, node, period_start, -1.5e-3)
     node._drain()
     assert not node._has_sample_since(period_start)
+
+
+def test_sample_rules_follow_an_epoch_set_after_construction(buses):
+    """``hil demo`` hands the shared epoch to a node already built: the rules follow it."""
+    node_bus, _ = buses
+    node = _controller(node_bus, epoch=None)
+    alone = node.sample_max_age_s
+    node.cfg = type(node.cfg)(**{**node.cfg.__dict__, "epoch": time.perf_counter()})
+    node._set_sample_rules()
+    assert node.sample_max_age_s == pytest.approx(0.1e-3)
+    assert alone == pytest.approx(1.25e-3 + 0.1e-3)
+    assert node.sample_window_s == pytest.approx(2.0e-3)  # 80 % of the 2.5 ms period caps it
+
+
+def test_plant_withholds_only_a_late_sample_between_control_boundaries(plant):
+    h = plant.h  # 1.25 ms; a control boundary every second step
+    assert plant._sample_due(2, 0.0) and plant._sample_due(2, 0.9 * h), "a boundary always sends"
+    assert plant._sample_due(3, 0.0) and plant._sample_due(3, 0.4 * h)
+    assert not plant._sample_due(3, 0.6 * h)

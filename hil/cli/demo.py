@@ -85,7 +85,8 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
                       else "") + "), "
                    f"{p['deadline_misses_in_stalls']} during host stalls; "
                    f"late commands applied {p['late_commands']}; "
-                   f"on time but taken in late by a held-up plant {p['late_pickups']}")
+                   f"on time but taken in late by a held-up plant {p['late_pickups']}; "
+                   f"late samples withheld {p['withheld_samples']}")
         lat = p["latency_s"]
         out.append(f"sensor-to-command latency: p50 {_us(lat, 'p50')}, p99 {_us(lat, 'p99')}, max {_us(lat, 'max')}")
         if p.get("jitter_s"):

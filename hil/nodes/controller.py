@@ -49,18 +49,18 @@ class ControllerNodeConfig:
     compensation: bool | None = None  # None: as the scenario says
     stale_after_periods: int = 4
     failsafe_voltage_v: float = 0.0
-    # On a shared grid (``epoch``) the period's sample is sent at or after the period starts; the
-    # one before it is the previous plant step's, and a plant step that the host held up can bring
-    # that one to within a fraction of a millisecond of the period start. The margin covers only
-    # reading the timestamp against this node's clock, so that sample is not taken for this
-    # period's. Without a shared grid (the plant's phase unknown) the node widens it to one sensor
-    # cycle less ``sample_window_s`` (0.4 ms at 1.25 ms and 0.95 ms), so that either the newest
-    # sample or the next one is always taken within the window.
+    # On a shared grid (``epoch``) the period's sample is sent at or after the period starts, so a
+    # sample counts as the period's only if it arrived after that; the margin covers reading the
+    # timestamp against this node's clock. (The plant withholds the sample of a step more than
+    # half a step late, so the previous step's cannot come near the period start.) Without a
+    # shared grid (the plant's phase unknown) the newest sample counts if it is at most one
+    # sensor cycle (the DBC's) plus the margin old: the firmware samples at its own phase.
     sample_max_age_s: float = 0.1e-3
     # How long into the period the node waits for the period's sample before it runs with the
-    # older one: a command computed then (about 0.1 ms of work) still reaches the plant before the
-    # plant's deadline, 1.1 ms into the period at 800/400 Hz.
-    sample_window_s: float = 0.95e-3
+    # older one. A plant step that the host held up sends its sample late, and its deadline
+    # moves with it: waiting most of the period (up to 80 % of it) lets the command still make
+    # that deadline. A lost sample costs a command from the older one, late in the period.
+    sample_window_s: float = 2.0e-3
     # Wake this long before the period starts, to take in the frames already queued (own echoes,
     # status frames, the previous sample) before the period's sample arrives: then that sample is
     # handled the moment it comes, and the command goes straight out.
@@ -83,8 +83,7 @@ class ControllerNode:
             params=s.controller_params(cfg.compensation), trajectory=s.trajectory(),
             stale_after_periods=cfg.stale_after_periods, failsafe_voltage_v=cfg.failsafe_voltage_v))
         self.T = s.control_dt
-        self.sample_max_age_s = cfg.sample_max_age_s if cfg.epoch is not None else max(
-            cfg.sample_max_age_s, port.codec.cycle_time_s("PlantSensors") - cfg.sample_window_s + cfg.sample_max_age_s)
+        self._set_sample_rules()
         self.n_steps = int(round(cfg.duration_s / self.T))
         codec = port.codec
         self.status_timer = CycleTimer(codec.cycle_time_s("ControllerStatus"), self.T, cfg.lockstep)
@@ -121,6 +120,13 @@ class ControllerNode:
         if name == "PlantHeartbeat":
             self.plant_state = int(sig["NodeState"])
         return False
+
+    def _set_sample_rules(self) -> None:
+        """The period's sample rules from the configuration (which ``epoch`` may be set into late)."""
+        cfg = self.cfg
+        self.sample_max_age_s = cfg.sample_max_age_s + (
+            0.0 if cfg.epoch is not None else self.port.codec.cycle_time_s("PlantSensors"))
+        self.sample_window_s = min(cfg.sample_window_s, 0.8 * self.T)
 
     def _has_sample_since(self, period_start: float) -> bool:
         """Whether a sample came since the last command and is this period's: it reached the node
@@ -228,6 +234,7 @@ class ControllerNode:
     def _run_realtime(self) -> None:
         cfg, clock = self.cfg, self.clock
         start = cfg.epoch if cfg.epoch is not None else clock() + 0.05
+        self._set_sample_rules()
         lead = cfg.drain_lead_s
         self.pacer, self.background_threads = start_pacer(
             self.T, start - lead, cfg.spin_s, clock, self._rehearsal() if cfg.rehearse else None, self.tel)
@@ -246,8 +253,10 @@ class ControllerNode:
             waited = 0.0
             if not self._has_sample_since(period_start):
                 wait_start = clock()
-                if not self._wait_sample(period_start + cfg.sample_window_s):
-                    self.late_samples += 1
+                if not self._wait_sample(period_start + self.sample_window_s):
+                    self._drain()  # held up past the window, the node may find the sample queued
+                    if not self._has_sample_since(period_start):
+                        self.late_samples += 1
                 waited = clock() - wait_start
             self._control(k, self._fresh)
             self._fresh = False

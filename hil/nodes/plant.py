@@ -14,7 +14,10 @@ the send of the sensor frame to the arrival of the command that echoes it. Arriv
 receive timestamp (:meth:`BusPort.arrival`), not the moment this process got round to it: a
 command that was in the socket in time while the host held the plant up is on time (counted in
 ``late_pickups``; the plant's own lateness shows in its period jitter), and one that came after the
-deadline is a miss even if the plant's wait overran and took it. When the host stalls
+deadline is a miss even if the plant's wait overran and took it. A step between control
+boundaries that starts more than half a step late sends no sample (``withheld_samples``): it would
+reach the controller near the next period's start and be answered in place of that period's
+sample. When the host stalls
 the pacer skips the missed steps; the physics still integrates them, with the held voltage, so the
 plant stays on real time.
 
@@ -113,6 +116,7 @@ class PlantNode:
         self.misses_in_stalls = 0
         self.late_commands = 0  # misses whose command came after the deadline, before the step was integrated
         self.late_pickups = 0  # commands in by the deadline that the plant, held up, took in after it
+        self.withheld_samples = 0  # mid-period steps more than half a step late: no sample sent
         self._cmd_echo = -1  # alive counter echoed by the newest command, and when it arrived
         self._cmd_arrival = 0.0
         self.watchdog_trips: list[dict] = []
@@ -211,6 +215,15 @@ class PlantNode:
             plant.advance(self.u_applied, 1)
 
         return rehearse
+
+    def _sample_due(self, step: int, lateness: float) -> bool:
+        """Real time: whether a step that starts ``lateness`` s after its grid time sends its sample.
+
+        A control boundary always does (the controller waits for it). A step between boundaries
+        more than half a step late does not: sent now, its sample would reach the controller near
+        the next period's start and be answered in place of that period's sample.
+        """
+        return step % self.ratio == 0 or lateness <= 0.5 * self.h
 
     def _publish_sensors(self, step: int, now: float) -> int | None:
         x, v, a = self.plant.sensors()
@@ -342,7 +355,11 @@ class PlantNode:
                     break
             tick_start = clock()
             t = step * self.h
-            counter = self._publish_sensors(step, tick_start)
+            if self._sample_due(step, pacer.last_lateness):
+                counter = self._publish_sensors(step, tick_start)
+            else:
+                counter = None
+                self.withheld_samples += 1
             waited = 0.0
             if step % ratio == 0 and counter is not None:
                 wait_start = clock()
@@ -430,6 +447,7 @@ class PlantNode:
             "control_periods": (self.steps_done + self.ratio - 1) // self.ratio,
             "late_commands": self.late_commands,
             "late_pickups": self.late_pickups,
+            "withheld_samples": self.withheld_samples,
             "latency_s": self.latency.summary(),
             "work_s": self.work.summary(),
             "lockstep_step_s": self.step_time.summary() if self.cfg.lockstep else None,

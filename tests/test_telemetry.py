@@ -351,7 +351,8 @@ def test_absent_viewer_costs_the_loop_nothing_and_is_picked_up_later(tmp_path):
     url = grpc_url(port)
     messages = []
     null_s = _append_rounds(open_telemetry("plant", ["off"]), 2, 100_000, 0.0)
-    tel = open_telemetry("plant", [f"connect={port}"], notify=messages.append, max_buffered_rows=50_000)
+    tel = open_telemetry("plant", [f"connect={port}"], notify=messages.append, max_buffered_rows=50_000,
+                         period=0.15)  # a drain between the two rounds of appends
     real_s = _append_rounds(tel, 2, 100_000, 0.4)
     assert real_s < 20 * null_s + 1.0, (real_s, null_s)  # generous: only a blocked loop fails
     st = tel.stats()

@@ -19,6 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+try:
+    import resource  # Unix
+except ImportError:  # pragma: no cover - Windows
+    resource = None
+
 from ..argtypes import positive_float
 from ..bus.codec import Codec
 from ..bus.config import bus_config_from_args, open_bus
@@ -120,6 +125,9 @@ def run_node(kind: str, args, make_node) -> int:
             report["exit_status"] = status
             report["error"] = error
             report["telemetry"] = telemetry.stats()
+            if resource is not None:  # CPU of the whole process (loop, telemetry, Rerun's threads)
+                usage = resource.getrusage(resource.RUSAGE_SELF)
+                report["cpu_s"] = {"user": usage.ru_utime, "system": usage.ru_stime}
             _write(args.report, lambda p: p.write_text(json.dumps(report, indent=1)))
             record = node.record()
             _write(args.record, lambda p: np.savez(p, **record))

@@ -9,7 +9,7 @@ then calls ``grp.append(sim_time_ns, values)`` every step. ``append`` does one `
 the oldest; a hard bound of four times that on the deque keeps memory finite even if the flusher
 were stalled.
 
-A daemon thread wakes every ``period`` seconds (0.15 s by default), drains the deques, converts
+A daemon thread wakes every ``period`` seconds (0.5 s by default), drains the deques, converts
 each group's rows to numpy (in slices, releasing the GIL between entities) and sends one
 ``RecordingStream.send_columns`` per entity, with two timelines: ``sim_time`` (a
 ``timedelta64[ns]`` duration, exact to the nanosecond) and ``wall_time`` (a ``datetime64[ns]``
@@ -104,7 +104,11 @@ Notify = Callable[[str], None]
 
 _time_ns = time.time_ns
 
-DEFAULT_PERIOD_S = 0.15
+# Each Rerun call and each chunk it writes costs about the same whatever its size, so the flush
+# period sets most of the telemetry's CPU. Measured in 20 s real-time runs: the plant process's
+# CPU rose by 0.9 to 1.1 s with a 0.15 s period and by 0.4 s or less with 0.6 s, and on this host
+# the CPU a VM uses is what brings its stalls. Half a second is still live to a person watching.
+DEFAULT_PERIOD_S = 0.5
 DEFAULT_MAX_BUFFERED_ROWS = 100_000
 DEFAULT_FLUSH_TIMEOUT_S = 1.0
 DEFAULT_CLOSE_TIMEOUT_S = 5.0

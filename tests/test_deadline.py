@@ -155,18 +155,18 @@ def test_controller_does_not_take_the_previous_plant_steps_sample(buses):
     assert node._has_sample_since(period_start)
 
 
-def test_controller_alone_takes_the_newest_sample_of_unknown_phase(buses):
-    """No shared grid: the newest sample is the period's while it is at most one sensor cycle
-    (1.25 ms in the DBC) plus the margin old; an older one means the sensor stream paused."""
+def test_controller_alone_takes_a_recent_sample_of_unknown_phase(buses):
+    """No shared grid: the newest sample is the period's while it is at most half a sensor cycle
+    (1.25 ms in the DBC) plus the margin old; an older one is not (the next comes in the window)."""
     node_bus, peer_bus = buses
     node = _controller(node_bus, epoch=None)
     plant = Codec("Plant")
     period_start = node.clock()
-    _sample(peer_bus, plant, node, period_start, -1.2e-3)
+    _sample(peer_bus, plant, node, period_start, -0.6e-3)
     node._drain()
     assert node._has_sample_since(period_start)
     node._fresh = False  # the period's command went out
-    _sample(peer_bus, plant, node, period_start, -1.5e-3)
+    _sample(peer_bus, plant, node, period_start, -0.85e-3)
     node._drain()
     assert not node._has_sample_since(period_start)
 
@@ -179,7 +179,7 @@ def test_sample_rules_follow_an_epoch_set_after_construction(buses):
     node.cfg = type(node.cfg)(**{**node.cfg.__dict__, "epoch": time.perf_counter()})
     node._set_sample_rules()
     assert node.sample_max_age_s == pytest.approx(0.1e-3)
-    assert alone == pytest.approx(1.25e-3 + 0.1e-3)
+    assert alone == pytest.approx(0.625e-3 + 0.1e-3)
     assert node.sample_window_s == pytest.approx(2.0e-3)  # 80 % of the 2.5 ms period caps it
 
 

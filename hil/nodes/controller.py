@@ -53,8 +53,9 @@ class ControllerNodeConfig:
     # sample counts as the period's only if it arrived after that; the margin covers reading the
     # timestamp against this node's clock. (The plant withholds the sample of a step more than
     # half a step late, so the previous step's cannot come near the period start.) Without a
-    # shared grid (the plant's phase unknown) the newest sample counts if it is at most one
-    # sensor cycle (the DBC's) plus the margin old: the firmware samples at its own phase.
+    # shared grid (the plant's phase unknown) the newest sample counts if it is at most half a
+    # sensor cycle (the DBC's) plus the margin old; otherwise the node waits for the next one,
+    # which comes within the window: the command then follows a sample closely.
     sample_max_age_s: float = 0.1e-3
     # How long into the period the node waits for the period's sample before it runs with the
     # older one. A plant step that the host held up sends its sample late, and its deadline
@@ -125,7 +126,7 @@ class ControllerNode:
         """The period's sample rules from the configuration (which ``epoch`` may be set into late)."""
         cfg = self.cfg
         self.sample_max_age_s = cfg.sample_max_age_s + (
-            0.0 if cfg.epoch is not None else self.port.codec.cycle_time_s("PlantSensors"))
+            0.0 if cfg.epoch is not None else 0.5 * self.port.codec.cycle_time_s("PlantSensors"))
         self.sample_window_s = min(cfg.sample_window_s, 0.8 * self.T)
 
     def _has_sample_since(self, period_start: float) -> bool:

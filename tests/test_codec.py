@@ -554,3 +554,81 @@ def test_table_crc_is_in_use():
 
     assert codec.crc8_profile2 is codec._crc8_fast
     assert codec._crc8_cantools(bytes(range(8)), 0x22) == codec._crc8_fast(bytes(range(8)), 0x22)
+
+
+# ------------------------------------------------------------------------------- fast packing
+
+def _random_raw(message, rng):
+    raw = {}
+    for sig in message.signals:
+        if sig.is_signed:
+            raw[sig.name] = rng.randint(-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1)
+        else:
+            raw[sig.name] = rng.randint(0, (1 << sig.length) - 1)
+    return raw
+
+
+def _assert_layout_matches_cantools(message, pack, unpack, n=500):
+    rng = random.Random(message.frame_id)
+    for _ in range(n):
+        raw = _random_raw(message, rng)
+        data = pack(raw)
+        assert data == message.encode(raw, scaling=False, padding=False, strict=False)
+        assert unpack(bytearray(data)) == message.decode(data, decode_choices=False, scaling=False)
+
+
+def test_fast_packing_is_in_use_and_matches_cantools(db, plant):
+    """Every message of the DBC packs through the compiled formats, bit for bit as cantools does."""
+    for message in db.messages:
+        spec = plant._by_name[message.name]
+        assert spec.pack.__name__ == "pack" and spec.unpack.__name__ == "unpack"
+        _assert_layout_matches_cantools(message, spec.pack, spec.unpack)
+
+
+def test_fast_packing_of_big_endian_signals():
+    """Motorola (big-endian) signals, mixed with Intel ones, pack as cantools packs them."""
+    from cantools.database.can import Message, Signal
+
+    from hil.bus.codec import _layout
+
+    message = Message(frame_id=0x123, name="Mixed", length=8, signals=[
+        Signal("A", start=7, length=12, byte_order="big_endian", is_signed=True),
+        Signal("B", start=20, length=9, byte_order="little_endian"),
+        Signal("C", start=39, length=16, byte_order="big_endian"),
+        Signal("D", start=56, length=8, byte_order="little_endian", is_signed=True),
+    ])
+    pack, unpack = _layout(message)
+    assert pack.__name__ == "pack"
+    _assert_layout_matches_cantools(message, pack, unpack)
+
+
+def test_packing_falls_back_to_cantools_when_formats_disagree(db, monkeypatch, caplog):
+    """Should the compiled formats ever pack differently, the codec uses cantools' own calls."""
+    from hil.bus import codec as codec_module
+
+    real = codec_module.create_encode_decode_formats
+
+    def shifted(signals, length):  # a layout one bit off
+        formats = real(signals, length)
+        little = formats.little_endian
+
+        class Off:
+            def pack(self, raw):
+                data = little.pack(raw)
+                return bytes([data[0] ^ 0x01]) + data[1:]
+
+            def unpack(self, data):
+                return little.unpack(data)
+
+        return type(formats)(formats.big_endian, Off(), formats.padding_mask)
+
+    monkeypatch.setattr(codec_module, "create_encode_decode_formats", shifted)
+    with caplog.at_level(logging.WARNING, logger="hil.bus.codec"):
+        plant, controller = Codec("Plant", db=db), Codec("Controller", db=db)
+    assert "fast packing unavailable" in caplog.text
+    spec = plant._by_name["PlantSensors"]
+    assert spec.pack.__name__ == "slow_pack"
+    frame = plant.encode("PlantSensors", SAMPLES["PlantSensors"])
+    name, values = controller.decode(frame)
+    assert name == "PlantSensors"
+    assert values["Position"] == pytest.approx(SAMPLES["PlantSensors"]["Position"], abs=2e-6)

@@ -17,6 +17,13 @@ computes it with an int data ID (bytes 1..n, then the data ID). cantools compute
 crccheck bit by bit, about 7.5 µs a frame here; this module uses a 256-entry table built from the
 crccheck ``Crc8Autosar`` parameters and checks it against cantools at import, falling back to the
 cantools functions if they ever disagree.
+
+Likewise for the layout: ``Message.encode``/``decode`` spend most of their time on checks this
+codec does itself (range, length). The codec packs and unpacks raw values with the bitstruct
+formats that cantools compiles from the DBC signals
+(``cantools.database.utils.create_encode_decode_formats``, the same call ``Message`` makes), and
+checks each message's packing against ``Message.encode``/``decode`` when the codec is built,
+falling back to them for a message where they disagree.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ import can
 import cantools
 import cantools.database
 from cantools.autosar.end_to_end import check_profile2_crc, compute_profile2_crc
+from cantools.database.utils import create_encode_decode_formats
 from crccheck.crc import Crc8Autosar
 
 from hil.errors import HilError
@@ -211,7 +219,7 @@ class _MessageSpec:
     __slots__ = (
         "message", "name", "frame_id", "length", "data_id", "max_delta", "own",
         "tx_signals", "tx_raw", "tx_counter", "rx_signals", "rx_last_counter", "rx_candidate",
-        "cycle_time_s",
+        "cycle_time_s", "pack", "unpack",
     )
 
     def __init__(self, db: cantools.database.can.Database, message: Any, node: str) -> None:
@@ -296,6 +304,61 @@ class _MessageSpec:
         self.tx_counter = 0
         self.rx_last_counter: int | None = None
         self.rx_candidate: int | None = None  # counter of the last frame rejected for a gap
+        self.pack, self.unpack = _layout(message)
+
+
+def _layout(message: Any) -> tuple[Any, Any]:
+    """``(pack, unpack)`` between raw signal values and the payload of ``message``.
+
+    ``pack(raw) -> bytes`` and ``unpack(data) -> {signal: raw}`` do what ``message.encode(raw,
+    scaling=False, padding=False, strict=False)`` and ``message.decode(data, decode_choices=False,
+    scaling=False)`` do for a payload of the right length, with the bitstruct formats cantools
+    compiles for the message, without the per-call checks. They are compared with those calls
+    on raw patterns (every signal at its bit limits, zero, and mixed values); if anything
+    differs, the cantools calls are returned instead.
+    """
+    def slow_pack(raw):
+        return message.encode(raw, scaling=False, padding=False, strict=False)
+
+    def slow_unpack(data):
+        return message.decode(bytes(data), decode_choices=False, scaling=False)
+
+    try:
+        formats = create_encode_decode_formats(message.signals, message.length)
+        big, little, length = formats.big_endian, formats.little_endian, message.length
+        if any(sig.byte_order == "big_endian" for sig in message.signals):
+            def pack(raw):
+                return (int.from_bytes(big.pack(raw), "big")
+                        | int.from_bytes(little.pack(raw), "little")).to_bytes(length, "big")
+
+            def unpack(data):
+                return {**big.unpack(data), **little.unpack(data[::-1])}
+        else:  # the usual case: one format, the payload is its bytes reversed
+            def pack(raw):
+                return little.pack(raw)[::-1]
+
+            def unpack(data):
+                return little.unpack(data[::-1])
+
+        limits = {}
+        for sig in message.signals:
+            if sig.is_signed:
+                limits[sig.name] = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1)
+            else:
+                limits[sig.name] = (0, (1 << sig.length) - 1)
+        patterns = [{n: lo for n, (lo, hi) in limits.items()}, {n: hi for n, (lo, hi) in limits.items()},
+                    {n: 0 for n in limits},
+                    {n: (lo if i % 2 else hi) for i, (n, (lo, hi)) in enumerate(limits.items())},
+                    {n: (lo + hi) // 3 for n, (lo, hi) in limits.items()}]
+        for raw in patterns:
+            data = pack(raw)
+            if data != slow_pack(raw) or unpack(bytearray(data)) != slow_unpack(data):
+                raise ValueError("packing differs from cantools")
+        return pack, unpack
+    except Exception as exc:  # noqa: BLE001 - any surprise: use cantools' own calls
+        LOG.warning("DBC message %s: fast packing unavailable (%s); using cantools encode/decode",
+                    message.name, exc)
+        return slow_pack, slow_unpack
 
 
 # --------------------------------------------------------------------------------------------
@@ -399,7 +462,7 @@ class Codec:
                 raw[sig_name] = r
             counter = spec.tx_counter
             raw[COUNTER_SIGNAL] = counter
-            data = bytearray(spec.message.encode(raw, scaling=False, padding=False, strict=False))
+            data = bytearray(spec.pack(raw))
             data[0] = crc8_profile2(data, spec.data_id)
         except Exception as exc:  # noqa: BLE001 - never raise into the caller's loop
             self.stats.tx_invalid += 1
@@ -473,7 +536,7 @@ class Codec:
                     if candidate is None or not 0 < ((counter - candidate) & 0x0F) <= spec.max_delta:
                         return self._reject("counter_gap", msg)
 
-            values = spec.message.decode(data, decode_choices=False, scaling=False)
+            values = spec.unpack(data)
             del values[CRC_SIGNAL]
             for sig_name, scale, offset, lo, hi, identity in spec.rx_signals:
                 r = values[sig_name]

@@ -261,34 +261,45 @@ def telemetry_overhead(args) -> None:
     # Real time: pairs of runs, off then on, so that the host's phases hit both alike.
     runs = {False: [], True: []}
     for pair in range(args.pairs):
-        for tel in (False, True):
+        # Alternate the order (off-on, on-off, ...), so that a drift of the host's noise over the
+        # run does not favour one setting.
+        for tel in ((False, True) if pair % 2 == 0 else (True, False)):
             rep = demo(args.realtime_s, False, args.fifo, tel)
             p, c = rep["plant"], rep["controller"]
             r = {"misses": p["deadline_misses"], "in_stalls": p["deadline_misses_in_stalls"],
                  "late_pickups": p["late_pickups"], "latency_p99": p["latency_s"]["p99"],
                  "plant_late_p99": p["jitter_s"]["p99"], "controller_late_p99": c["jitter_s"]["p99"],
                  "plant_work": p["work_s"]["mean"], "controller_work": c["work_s"]["mean"],
+                 "plant_work_p50": p["work_s"]["p50"], "controller_work_p50": c["work_s"]["p50"],
                  "plant_work_p99": p["work_s"]["p99"], "controller_work_p99": c["work_s"]["p99"]}
             runs[tel].append(r)
             print(f"real time {args.realtime_s:g} s, pair {pair + 1}, telemetry {'on ' if tel else 'off'}: "
                   f"deadline misses {r['misses']} ({r['in_stalls']} in host stalls; late pickups "
                   f"{r['late_pickups']}), latency p99 {us(r['latency_p99'])}; wake-up lateness p99: plant "
                   f"{us(r['plant_late_p99'])}, controller {us(r['controller_late_p99'])}; work per step: plant "
-                  f"mean {us(r['plant_work'])} p99 {us(r['plant_work_p99'])}, controller mean "
-                  f"{us(r['controller_work'])} p99 {us(r['controller_work_p99'])}")
+                  f"mean {us(r['plant_work'])} p50 {us(r['plant_work_p50'])} p99 {us(r['plant_work_p99'])}, "
+                  f"controller mean {us(r['controller_work'])} p50 {us(r['controller_work_p50'])} "
+                  f"p99 {us(r['controller_work_p99'])}")
 
     def total(tel: bool, key: str) -> float:
         return sum(r[key] for r in runs[tel])
 
-    added_plant = 100 * (total(True, "plant_work") / total(False, "plant_work") - 1)
-    added_ctrl = 100 * (total(True, "controller_work") / total(False, "controller_work") - 1)
-    print(f"  over {args.pairs} pairs: added loop work with telemetry: plant {added_plant:+.1f} %, "
-          f"controller {added_ctrl:+.1f} %; deadline misses off {total(False, 'misses'):.0f} "
+    def added(key: str) -> float:
+        return 100 * (total(True, key) / total(False, key) - 1)
+
+    # The mean carries the host stalls that fell inside a step (a few ms each, more in noisy
+    # minutes); the median is the typical step. Both are given.
+    added_plant, added_ctrl = added("plant_work"), added("controller_work")
+    print(f"  over {args.pairs} pairs: added loop work with telemetry (means): plant {added_plant:+.1f} %, "
+          f"controller {added_ctrl:+.1f} %; (medians): plant {added('plant_work_p50'):+.1f} %, "
+          f"controller {added('controller_work_p50'):+.1f} %; deadline misses off {total(False, 'misses'):.0f} "
           f"against on {total(True, 'misses'):.0f}")
     print(json.dumps({"lockstep_step_off_us": off * 1e6, "lockstep_step_on_us": on * 1e6,
                       "lockstep_added_percent": 100 * (on / off - 1),
                       "realtime_work_added_percent_plant": added_plant,
                       "realtime_work_added_percent_controller": added_ctrl,
+                      "realtime_work_p50_added_percent_plant": added("plant_work_p50"),
+                      "realtime_work_p50_added_percent_controller": added("controller_work_p50"),
                       "realtime_runs_off": runs[False], "realtime_runs_on": runs[True]}))
 
 

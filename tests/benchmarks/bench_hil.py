@@ -290,6 +290,17 @@ def telemetry_overhead(args) -> None:
     # The mean carries the host stalls that fell inside a step (a few ms each, more in noisy
     # minutes); the median is the typical step. Both are given.
     added_plant, added_ctrl = added("plant_work"), added("controller_work")
+
+    # The host's speed drifts by tens of percent from minute to minute (the same code runs 1.5
+    # times as long in its slow phases): the ratio within each pair, run back to back, is the
+    # steadier figure. Its median over the pairs is given beside the ratio of the totals.
+    def pair_ratios(key: str) -> list[float]:
+        return sorted(100 * (on[key] / off[key] - 1) for off, on in zip(runs[False], runs[True], strict=True))
+
+    for key, label in (("plant_work_p50", "plant"), ("controller_work_p50", "controller")):
+        r = pair_ratios(key)
+        print(f"  {label} work p50, telemetry on against off, pair by pair: "
+              f"{', '.join(f'{x:+.1f} %' for x in r)}; median {r[len(r) // 2]:+.1f} %")
     print(f"  over {args.pairs} pairs: added loop work with telemetry (means): plant {added_plant:+.1f} %, "
           f"controller {added_ctrl:+.1f} %; (medians): plant {added('plant_work_p50'):+.1f} %, "
           f"controller {added('controller_work_p50'):+.1f} %; deadline misses off {total(False, 'misses'):.0f} "

@@ -632,3 +632,17 @@ def test_packing_falls_back_to_cantools_when_formats_disagree(db, monkeypatch, c
     name, values = controller.decode(frame)
     assert name == "PlantSensors"
     assert values["Position"] == pytest.approx(SAMPLES["PlantSensors"]["Position"], abs=2e-6)
+
+
+def test_packing_falls_back_to_cantools_without_the_helper(db, monkeypatch, caplog):
+    """A cantools without ``create_encode_decode_formats`` still gives a working codec."""
+    from hil.bus import codec as codec_module
+
+    monkeypatch.setattr(codec_module, "create_encode_decode_formats", None)
+    with caplog.at_level(logging.WARNING, logger="hil.bus.codec"):
+        plant, controller = Codec("Plant", db=db), Codec("Controller", db=db)
+    assert "is missing" in caplog.text
+    frame = controller.encode("ValveCommand", SAMPLES["ValveCommand"])
+    name, values = plant.decode(frame)
+    assert (name, values["SensorCounter"]) == ("ValveCommand", 7)
+    assert values["ValveVoltage"] == pytest.approx(SAMPLES["ValveCommand"]["ValveVoltage"], abs=1e-3)

@@ -40,8 +40,12 @@ import can
 import cantools
 import cantools.database
 from cantools.autosar.end_to_end import check_profile2_crc, compute_profile2_crc
-from cantools.database.utils import create_encode_decode_formats
 from crccheck.crc import Crc8Autosar
+
+try:  # a module-level helper of cantools, not a documented API: the codec works without it
+    from cantools.database.utils import create_encode_decode_formats
+except ImportError:  # pragma: no cover - only if cantools moves it
+    create_encode_decode_formats = None
 
 from hil.errors import HilError
 
@@ -324,6 +328,8 @@ def _layout(message: Any) -> tuple[Any, Any]:
         return message.decode(bytes(data), decode_choices=False, scaling=False)
 
     try:
+        if create_encode_decode_formats is None:
+            raise ValueError("cantools.database.utils.create_encode_decode_formats is missing")
         formats = create_encode_decode_formats(message.signals, message.length)
         big, little, length = formats.big_endian, formats.little_endian, message.length
         if any(sig.byte_order == "big_endian" for sig in message.signals):

@@ -559,13 +559,9 @@ def test_table_crc_is_in_use():
 # ------------------------------------------------------------------------------- fast packing
 
 def _random_raw(message, rng):
-    raw = {}
-    for sig in message.signals:
-        if sig.is_signed:
-            raw[sig.name] = rng.randint(-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1)
-        else:
-            raw[sig.name] = rng.randint(0, (1 << sig.length) - 1)
-    return raw
+    from hil.bus.codec import _bit_limits
+
+    return {sig.name: rng.randint(*_bit_limits(sig)) for sig in message.signals}
 
 
 def _assert_layout_matches_cantools(message, pack, unpack, n=500):

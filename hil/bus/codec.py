@@ -275,10 +275,7 @@ class _MessageSpec:
                 raise HilError(f"DBC message {name}: float signal {sig.name} is not supported")
             scale = float(sig.conversion.scale)
             offset = float(sig.conversion.offset)
-            if sig.is_signed:
-                lo_bits, hi_bits = -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
-            else:
-                lo_bits, hi_bits = 0, (1 << sig.length) - 1
+            lo_bits, hi_bits = _bit_limits(sig)
             # Raw limits of the DBC [min|max] range; a small tolerance absorbs float noise
             # (e.g. 1 / 2e-6 = 499999.99999999994).
             lo_raw, hi_raw = lo_bits, hi_bits
@@ -309,6 +306,13 @@ class _MessageSpec:
         self.rx_last_counter: int | None = None
         self.rx_candidate: int | None = None  # counter of the last frame rejected for a gap
         self.pack, self.unpack = _layout(message)
+
+
+def _bit_limits(sig: Any) -> tuple[int, int]:
+    """The smallest and largest raw value a signal's bits can hold."""
+    if sig.is_signed:
+        return -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
+    return 0, (1 << sig.length) - 1
 
 
 def _layout(message: Any) -> tuple[Any, Any]:
@@ -346,12 +350,7 @@ def _layout(message: Any) -> tuple[Any, Any]:
             def unpack(data):
                 return little.unpack(data[::-1])
 
-        limits = {}
-        for sig in message.signals:
-            if sig.is_signed:
-                limits[sig.name] = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1)
-            else:
-                limits[sig.name] = (0, (1 << sig.length) - 1)
+        limits = {sig.name: _bit_limits(sig) for sig in message.signals}
         patterns = [{n: lo for n, (lo, hi) in limits.items()}, {n: hi for n, (lo, hi) in limits.items()},
                     {n: 0 for n in limits},
                     {n: (lo if i % 2 else hi) for i, (n, (lo, hi)) in enumerate(limits.items())},

@@ -10,7 +10,7 @@ from ..demo import DemoOptions, DemoResult, run_demo
 from ..errors import NodeFailure
 from ..metrics import compute_metrics, format_table
 from ..scenario import load_scenario
-from ..telemetry import TelemetrySession, add_telemetry_arguments
+from ..telemetry import TelemetrySession, add_telemetry_arguments, check_ab_mode
 from .common import add_scenario_argument
 
 
@@ -100,9 +100,39 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
         extra = f", period jitter p99 {_us(c['jitter_s'], 'p99')}" if c.get("jitter_s") else ""
         out.append(f"controller: loop overruns {c['loop_overruns']}, late samples {c['late_samples']}, "
                    f"stale-sensor fail-safe events {c['stale_sensor_events']}{extra}")
+    ab = format_ab(res.reports)
+    if ab:
+        out.append(ab)
     if res.can_log is not None:
         out.append(f"CAN log: {res.can_log_frames} frames written to {res.can_log}")
     out.append(f"wall time {res.wall_time_s:.1f} s")
+    return "\n".join(out)
+
+
+def format_ab(reports: dict) -> str | None:
+    """The ``--rerun-ab`` comparison: loop work and deadline misses with telemetry on and off."""
+    p, c = reports.get("plant") or {}, reports.get("controller") or {}
+    ab = p.get("telemetry_ab") or c.get("telemetry_ab")
+    if not ab:
+        return None
+    out = [f"telemetry on against off, in alternate windows of {ab['period_s']:g} s "
+           f"(the first {ab['settle_s']:g} s of each not counted):"]
+    for kind, rep in (("plant", p), ("controller", c)):
+        split = rep.get("telemetry_ab")
+        if not split or not split["on"]["steps"] or not split["off"]["steps"]:
+            continue
+        on, off = split["on"]["work_s"], split["off"]["work_s"]
+        out.append(f"  {kind} work per step: p50 {_us(on, 'p50')} against {_us(off, 'p50')} "
+                   f"({100 * (on['p50'] / off['p50'] - 1):+.1f} %), mean {_us(on, 'mean')} against "
+                   f"{_us(off, 'mean')} ({100 * (on['mean'] / off['mean'] - 1):+.1f} %), "
+                   f"p99 {_us(on, 'p99')} against {_us(off, 'p99')}; {split['on']['steps']} and "
+                   f"{split['off']['steps']} steps")
+    split = p.get("telemetry_ab")
+    if split:
+        on, off = split["on"], split["off"]
+        out.append(f"  deadline misses: {on['deadline_misses']} of {on['control_periods']} periods with "
+                   f"telemetry ({on['deadline_misses_in_stalls']} in host stalls), {off['deadline_misses']} of "
+                   f"{off['control_periods']} without ({off['deadline_misses_in_stalls']} in host stalls)")
     return "\n".join(out)
 
 
@@ -127,7 +157,8 @@ def run(args) -> int:
     scenario = load_scenario(args.scenario)
     bus = bus_config_from_args(args)
     duration = args.duration or scenario.spec.run.duration_s
-    with TelemetrySession.for_parent(args.rerun) as session:
+    check_ab_mode(args)
+    with TelemetrySession.for_parent(args.rerun, ab_period_s=args.rerun_ab) as session:
         opts = DemoOptions(scenario=scenario, scenario_ref=args.scenario, duration_s=duration, bus=bus,
                            allow_network=args.allow_network, lockstep=args.lockstep,
                            compensation=not args.no_compensation, realtime_priority=args.realtime_priority,

@@ -29,6 +29,7 @@ from ..bus.codec import Codec
 from ..errors import NodeFailure
 from ..record import rows_to_columns
 from ..scenario import Scenario
+from ..telemetry.ab import ab_counter
 from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS
 from ..timing import Pacer, TimingStats
 from .pacing import pacer_summary, start_pacer
@@ -107,6 +108,7 @@ class ControllerNode:
         self._last_sensors = {"Position": 0.0, "Velocity": 0.0, "Acceleration": 0.0}
         self._main = telemetry.group(CONTROLLER, CONTROLLER_SIGNALS[:6])
         self._timing = telemetry.group(CONTROLLER, CONTROLLER_SIGNALS[6:])
+        self.ab = ab_counter(telemetry)  # --rerun-ab: loop figures for windows with and without telemetry
 
     # ------------------------------------------------------------------ bus
 
@@ -240,6 +242,7 @@ class ControllerNode:
         self.pacer, self.background_threads = start_pacer(
             self.T, start - lead, cfg.spin_s, clock, self._rehearsal() if cfg.rehearse else None, self.tel)
         pacer = self.pacer
+        ab = self.ab
         k = 0
         while k < self.n_steps:
             skipped = pacer.wait()
@@ -261,7 +264,11 @@ class ControllerNode:
                 waited = clock() - wait_start
             self._control(k, self._fresh)
             self._fresh = False
-            self.work.add(clock() - woke - waited)
+            work = clock() - woke - waited
+            self.work.add(work)
+            if ab is not None:
+                ab.period(k * self.T)
+                ab.worked(k * self.T, work)
             if clock() > pacer.deadline(pacer.tick + 1) + lead:
                 self.overruns += 1
             k += 1
@@ -311,6 +318,7 @@ class ControllerNode:
             "late_samples": self.late_samples,
             **pacer_summary(pacer, self.background_threads),
             "work_s": self.work.summary(),
+            "telemetry_ab": self.ab.summary() if self.ab is not None else None,
             "skipped_periods": pacer.missed if pacer is not None else 0,
             "plant_state": self.plant_state,
             "bus": self.port.summary(),

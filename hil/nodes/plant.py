@@ -49,6 +49,7 @@ from ..errors import NodeFailure
 from ..plant.model import Plant, PlantState
 from ..record import rows_to_columns
 from ..scenario import Scenario
+from ..telemetry.ab import ab_counter
 from ..telemetry.blueprint import PLANT, PLANT_SIGNALS
 from ..timing import Pacer, TimingStats
 from .pacing import pacer_summary, start_pacer
@@ -134,6 +135,7 @@ class PlantNode:
         self._phys = telemetry.group(PLANT, PLANT_SIGNALS[:7])
         self._timing = telemetry.group(PLANT, PLANT_SIGNALS[7:])
         self._latency_last = 0.0
+        self.ab = ab_counter(telemetry)  # --rerun-ab: loop figures for windows with and without telemetry
 
     # ------------------------------------------------------------------ bus
 
@@ -243,10 +245,13 @@ class PlantNode:
             self.state_changes.append((t, state))
             self.tel.state(PLANT, int(round(t * 1e9)), state)
 
-    def _miss(self, step: int) -> None:
+    def _miss(self, step: int, in_stall: bool = False) -> None:
         self.deadline_misses += 1
+        self.misses_in_stalls += in_stall
         if len(self.miss_times) < MAX_MISS_TIMES:
             self.miss_times.append(step * self.h)
+        if self.ab is not None:
+            self.ab.missed(step * self.h, in_stall)
 
     def _watchdog(self, step: int, t: float, now: float) -> None:
         """Choose the voltage to apply this step."""
@@ -337,6 +342,7 @@ class PlantNode:
             self.h, start, cfg.spin_s, clock, self._rehearsal() if cfg.rehearse else None, self.tel)
         pacer = self.pacer
         ratio = self.ratio
+        ab = self.ab
         step = 0
         while step < self.n_steps:
             skipped = pacer.wait()
@@ -345,8 +351,9 @@ class PlantNode:
                 # the skipped steps (no burst), and their control boundaries count as misses.
                 for _ in range(min(skipped, self.n_steps - step)):
                     if step % ratio == 0:
-                        self._miss(step)
-                        self.misses_in_stalls += 1
+                        self._miss(step, in_stall=True)
+                        if ab is not None:
+                            ab.period(step * self.h)
                     self.stalled_since_command += 1
                     self._watchdog(step, step * self.h, clock())
                     self._record(self._integrate(step, False))
@@ -361,6 +368,8 @@ class PlantNode:
                 counter = None
                 self.withheld_samples += 1
             waited = 0.0
+            if ab is not None and step % ratio == 0:
+                ab.period(t)
             if step % ratio == 0 and counter is not None:
                 wait_start = clock()
                 self._take_command(step, counter, tick_start + self.command_wait_s)
@@ -373,7 +382,10 @@ class PlantNode:
             self.fresh = False  # a command arriving from here on is new for the next step
             self._periodic(step, now)
             # The step's own work, without the wait for the command: what telemetry could slow down.
-            self.work.add(clock() - tick_start - waited)
+            work = clock() - tick_start - waited
+            self.work.add(work)
+            if ab is not None:
+                ab.worked(t, work)
             step += 1
 
     def _run_lockstep(self) -> None:
@@ -451,6 +463,7 @@ class PlantNode:
             "latency_s": self.latency.summary(),
             "work_s": self.work.summary(),
             "lockstep_step_s": self.step_time.summary() if self.cfg.lockstep else None,
+            "telemetry_ab": self.ab.summary() if self.ab is not None else None,
             **pacer_summary(pacer, self.background_threads),
             "skipped_steps": pacer.missed if pacer is not None else 0,
             "watchdog_trips": self.watchdog_trips,

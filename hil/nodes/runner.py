@@ -28,7 +28,7 @@ from ..argtypes import positive_float
 from ..bus.codec import Codec
 from ..bus.config import bus_config_from_args, open_bus
 from ..errors import HilError, NodeFailure
-from ..telemetry import telemetry_from_args
+from ..telemetry import check_ab_mode, telemetry_from_args
 from ..timing import try_realtime_priority
 from .port import BusPort, StopRequested, install_stop_handlers
 
@@ -85,6 +85,7 @@ def common_config(args, scenario) -> dict:
 def run_node(kind: str, args, make_node) -> int:
     """Run one node process; ``make_node(port, telemetry)`` builds it. Returns the exit status."""
     args.bus_config = bus_config_from_args(args)  # a refused or malformed bus fails before anything opens
+    check_ab_mode(args)
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     telemetry = telemetry_from_args(kind, args)
     try:

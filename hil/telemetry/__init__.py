@@ -35,6 +35,7 @@ from .recorder import (
 from .sinks import (
     SinkSpec,
     add_telemetry_arguments,
+    check_ab_mode,
     default_sink_specs,
     parse_sink_specs,
     resolve_sink_specs,
@@ -55,6 +56,7 @@ __all__ = [
     "Telemetry",
     "TelemetrySession",
     "add_telemetry_arguments",
+    "check_ab_mode",
     "default_blueprint",
     "default_sink_specs",
     "entity",

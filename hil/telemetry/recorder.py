@@ -84,6 +84,7 @@ import rerun as rr
 
 from ..errors import HilError
 from ..timing import IdleWindow, background_threads_idle
+from .ab import ABWindows
 from .blueprint import APP_ID, SIM_TIMELINE, STATE, WALL_TIMELINE, default_blueprint, entity, series_style
 from .sinks import (
     DEFAULT_GRPC_PORT,
@@ -154,6 +155,7 @@ class NullTelemetry:
     """Same API as :class:`Telemetry`; logs nothing (``--rerun off``)."""
 
     enabled = False
+    ab: ABWindows | None = None
     recording_id: str | None = None
     app_id = APP_ID
 
@@ -254,6 +256,21 @@ class _WallClockGroup(Group):
         self._push((sim_time_ns, values, _time_ns()))
 
 
+class _AlternatingGroup(Group):
+    """A group that appends only in the even windows of ``--rerun-ab`` (see :mod:`hil.telemetry.ab`)."""
+
+    __slots__ = ("_ab_period_ns",)
+
+    def __init__(self, node: str, signals: Sequence[str], max_rows: int, wall_clock: bool,
+                 windows: ABWindows) -> None:
+        super().__init__(node, signals, max_rows, wall_clock)
+        self._ab_period_ns = windows.period_ns
+
+    def append(self, sim_time_ns: int, values: Sequence[float]) -> None:
+        if not (sim_time_ns // self._ab_period_ns) & 1:
+            self._push((sim_time_ns, values, _time_ns()) if self.wall_clock else (sim_time_ns, values))
+
+
 def _discard(row: object) -> None:
     pass
 
@@ -302,9 +319,12 @@ class Telemetry:
     def __init__(self, node: str, streams: list[_Stream], *, recording_id: str, app_id: str = APP_ID,
                  period: float = DEFAULT_PERIOD_S, max_buffered_rows: int = DEFAULT_MAX_BUFFERED_ROWS,
                  flush_timeout: float = DEFAULT_FLUSH_TIMEOUT_S,
-                 close_timeout: float = DEFAULT_CLOSE_TIMEOUT_S, notify: Notify | None = None) -> None:
+                 close_timeout: float = DEFAULT_CLOSE_TIMEOUT_S, notify: Notify | None = None,
+                 ab_period_s: float | None = None) -> None:
         if period <= 0:
             raise ValueError("period must be positive")
+        # --rerun-ab: log only in alternate windows of sim time, to measure what telemetry costs
+        self.ab = ABWindows.for_flush_period(ab_period_s, period) if ab_period_s is not None else None
         if max_buffered_rows < 1:
             raise ValueError("max_buffered_rows must be at least 1")
         self.node = node
@@ -351,7 +371,10 @@ class Telemetry:
         signals = tuple(signals)
         if not signals:
             raise HilError("a telemetry group needs at least one signal")
-        grp = (_WallClockGroup if wall_clock else Group)(node, signals, self.max_buffered_rows, wall_clock)
+        if self.ab is not None:
+            grp: Group = _AlternatingGroup(node, signals, self.max_buffered_rows, wall_clock, self.ab)
+        else:
+            grp = (_WallClockGroup if wall_clock else Group)(node, signals, self.max_buffered_rows, wall_clock)
         with self._groups_lock:
             clash = self._entities.intersection(grp.entities)
             if clash or len(set(grp.entities)) != len(grp.entities):
@@ -491,16 +514,19 @@ class Telemetry:
                     self._error(f"telemetry: cannot send rows of {g.entities[0]}...: {exc!r}")
             if states:
                 self._send_states(states, live)
+        sent = bool(batches or states)
         for s in self._streams:
-            self._check(s, flush_timeout)
+            self._check(s, flush_timeout, sent)
         self.cycles += 1
         self.max_cycle_s = max(self.max_cycle_s, time.perf_counter() - started)
 
-    def _check(self, s: _Stream, flush_timeout: float | None) -> None:
+    def _check(self, s: _Stream, flush_timeout: float | None, sent: bool = True) -> None:
         if s.rec is None:
             if flush_timeout is not None:
                 self._try_connect(s)
             return
+        if not sent and s.healthy and flush_timeout is not None:
+            return  # nothing new since the last flush, which succeeded: no Rerun call at all
         if flush_timeout is None:  # final flush
             timeout = 60.0 if s.kind == "file" else self.close_timeout
             if not s.healthy:
@@ -746,9 +772,11 @@ def open_telemetry(node: str, specs: Iterable[str | SinkSpec] | None, recording_
     notify = notify or _stderr
     parsed = _resolve(specs, notify)
     if all(s.kind == "off" for s in parsed):
+        _no_ab_without_sink(options.get("ab_period_s"))
         return NullTelemetry()
     if any(s.kind in ("spawn", "serve") for s in parsed):
-        session = TelemetrySession(parsed, recording_id, app_id, notify=notify)
+        session = TelemetrySession(parsed, recording_id, app_id, notify=notify,
+                                   ab_period_s=options.pop("ab_period_s", None))
         try:
             tel = session.open(node, **options)
         except BaseException:
@@ -789,8 +817,15 @@ def _resolve(specs: Iterable[str | SinkSpec] | None, notify: Notify) -> list[Sin
 def telemetry_from_args(node: str, args: Any, **options: Any) -> Telemetry | NullTelemetry:
     """:func:`open_telemetry` from a namespace filled by :func:`add_telemetry_arguments`."""
     opts = telemetry_options(args)
+    if opts.ab_period_s is not None:
+        options.setdefault("ab_period_s", opts.ab_period_s)
     return open_telemetry(node, opts.specs, opts.recording_id, opts.app_id,
                           send_blueprint=opts.send_blueprint, **options)
+
+
+def _no_ab_without_sink(ab_period_s: float | None) -> None:
+    if ab_period_s is not None:
+        raise HilError("--rerun-ab compares the loop with and without telemetry: it needs a sink, not --rerun off")
 
 
 def _recording_name() -> str:
@@ -821,9 +856,14 @@ class TelemetrySession:
                  app_id: str = APP_ID, *, notify: Notify | None = None,
                  viewer_argv: Callable[[str, int], list[str]] = viewer_argv,
                  serve_argv: Callable[..., list[str]] = serve_argv, merge_with_cli: bool = True,
-                 viewer_port: int = DEFAULT_GRPC_PORT) -> None:
+                 viewer_port: int = DEFAULT_GRPC_PORT, ab_period_s: float | None = None) -> None:
         self.notify = notify or _stderr
         self.specs = _resolve(specs, self.notify)
+        if ab_period_s is not None:  # checked here, before any child starts
+            if all(s.kind == "off" for s in self.specs):
+                _no_ab_without_sink(ab_period_s)
+            ABWindows.for_flush_period(ab_period_s, DEFAULT_PERIOD_S)
+        self.ab_period_s = ab_period_s
         self.recording_id = recording_id or str(uuid.uuid4())
         self.app_id = app_id
         self.viewer_argv = viewer_argv
@@ -922,12 +962,16 @@ class TelemetrySession:
             args += ["--rerun", spec.to_arg()]
         args += ["--rerun-recording-id", self.recording_id, "--rerun-app-id", self.app_id,
                  "--rerun-no-blueprint"]
+        if self.ab_period_s is not None and self._child_specs[0].kind != "off":
+            args += ["--rerun-ab", repr(self.ab_period_s)]
         return args
 
     def open(self, node: str, **options: Any) -> Telemetry | NullTelemetry:
         """Telemetry in this process that joins the recording like a child would."""
         if self._finished:
             raise HilError("telemetry session is finished")
+        if self.ab_period_s is not None:
+            options.setdefault("ab_period_s", self.ab_period_s)
         tel = open_telemetry(node, self._child_specs, self.recording_id, self.app_id,
                              send_blueprint=False, notify=self.notify, **options)
         if isinstance(tel, Telemetry):

@@ -1,0 +1,118 @@
+"""Telemetry on and off in alternate windows of one run: what telemetry costs a loop.
+
+The host's speed drifts by tens of percent from one minute to the next, more than telemetry
+costs, so a run with telemetry beside a run without compares the minutes as much as the settings.
+With ``--rerun-ab S`` (:class:`ABWindows`) a node logs its signal groups only in the even windows
+of ``S`` seconds of sim time (``[0, S)``, ``[2S, 3S)``, ...) and appends nothing in the odd ones.
+Its real-time loop counts work per step, control periods and deadline misses apart for the two
+kinds of window (:class:`ABCounter`), and its report gives both (``telemetry_ab``). Sim time is
+shared, so both nodes switch together.
+
+The first ``settle_s`` of each window is not counted: the flusher drains every ``period`` (0.5 s),
+so the rows of an on window are still sent early in the off window after it.
+
+What an off window still has, that a whole run with ``--rerun off`` would not: the Telemetry
+object and Rerun's threads, idle, and the flusher waking every period to find nothing (it then
+skips its flush). Node state changes are logged in both kinds of window (they are rare).
+"""
+
+from __future__ import annotations
+
+from ..errors import HilError
+from ..timing import TimingStats
+
+# How long after a switch the flusher may still be sending the window before: its period plus
+# the time one flush takes (tens of ms).
+SETTLE_MARGIN_S = 0.25
+
+
+class ABWindows:
+    """Which sim times log (even windows) and which are counted (all but each window's start)."""
+
+    __slots__ = ("period_s", "settle_s", "period_ns", "settle_ns")
+
+    def __init__(self, period_s: float, settle_s: float) -> None:
+        if not period_s >= 2 * settle_s:
+            raise HilError(f"--rerun-ab: windows of {period_s:g} s are too short; at least {2 * settle_s:g} s "
+                           f"(the first {settle_s:g} s of each are not counted: the flusher is still sending "
+                           "the window before)")
+        self.period_s = period_s
+        self.settle_s = settle_s
+        self.period_ns = int(round(period_s * 1e9))
+        self.settle_ns = int(round(settle_s * 1e9))
+
+    @classmethod
+    def for_flush_period(cls, period_s: float, flush_period_s: float) -> ABWindows:
+        return cls(period_s, flush_period_s + SETTLE_MARGIN_S)
+
+    def logging(self, sim_time_ns: int) -> bool:
+        """Whether telemetry logs at this sim time."""
+        return not (sim_time_ns // self.period_ns) & 1
+
+    def phase(self, sim_time_ns: int) -> bool | None:
+        """True in a counted part of an on window, False of an off window, None while settling."""
+        k, r = divmod(sim_time_ns, self.period_ns)
+        if r < self.settle_ns:
+            return None
+        return not k & 1
+
+    def describe(self) -> dict:
+        return {"period_s": self.period_s, "settle_s": self.settle_s}
+
+
+class _Side:
+    __slots__ = ("work", "steps", "periods", "misses", "misses_in_stalls")
+
+    def __init__(self) -> None:
+        self.work = TimingStats()
+        self.steps = 0  # steps whose work was counted
+        self.periods = 0  # control periods (boundaries) counted
+        self.misses = 0
+        self.misses_in_stalls = 0
+
+    def summary(self) -> dict:
+        return {"work_s": self.work.summary(), "steps": self.steps, "control_periods": self.periods,
+                "deadline_misses": self.misses, "deadline_misses_in_stalls": self.misses_in_stalls}
+
+
+class ABCounter:
+    """A node's loop figures, counted apart for on and off windows (settling parts left out)."""
+
+    __slots__ = ("windows", "_sides")
+
+    def __init__(self, windows: ABWindows) -> None:
+        self.windows = windows
+        self._sides = {True: _Side(), False: _Side()}
+
+    def _side(self, sim_time_s: float) -> _Side | None:
+        phase = self.windows.phase(int(round(sim_time_s * 1e9)))
+        return None if phase is None else self._sides[phase]
+
+    def period(self, sim_time_s: float) -> None:
+        """A control period started at this sim time (its deadline could be missed)."""
+        side = self._side(sim_time_s)
+        if side is not None:
+            side.periods += 1
+
+    def worked(self, sim_time_s: float, work_s: float) -> None:
+        """The busy time of the loop step at this sim time."""
+        side = self._side(sim_time_s)
+        if side is not None:
+            side.steps += 1
+            side.work.add(work_s)
+
+    def missed(self, sim_time_s: float, in_stall: bool = False) -> None:
+        """The control period at this sim time missed its deadline."""
+        side = self._side(sim_time_s)
+        if side is not None:
+            side.misses += 1
+            side.misses_in_stalls += in_stall
+
+    def summary(self) -> dict:
+        return {**self.windows.describe(), "on": self._sides[True].summary(), "off": self._sides[False].summary()}
+
+
+def ab_counter(telemetry) -> ABCounter | None:
+    """The counter for a node whose telemetry alternates (``--rerun-ab``), else None."""
+    windows = getattr(telemetry, "ab", None)
+    return ABCounter(windows) if windows is not None else None

@@ -75,6 +75,32 @@ def _write(path: Path | None, write) -> None:
         raise HilError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
+def thread_cpu_s() -> dict[str, float]:
+    """CPU seconds of each thread of this process, by name (Linux; empty elsewhere).
+
+    The main thread is ``loop``; Python threads go by their ``threading`` name (the telemetry
+    flusher is ``hil-telemetry-<node>``), native ones (Rerun's) by their kernel name. Threads of
+    one name are summed. Threads that have already ended are not listed.
+    """
+    task = Path("/proc/self/task")
+    if not task.is_dir():
+        return {}
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    names[threading.main_thread().native_id] = "loop"
+    tick = os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    for d in task.iterdir():
+        try:
+            stat = (d / "stat").read_text()
+            comm = (d / "comm").read_text().strip()
+        except OSError:  # the thread ended meanwhile
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) "; utime and stime are fields 14, 15
+        name = names.get(int(d.name), comm)
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
 def common_config(args, scenario) -> dict:
     """The node-config fields both nodes take from the shared command-line options."""
     return dict(scenario=scenario, duration_s=args.duration or scenario.spec.run.duration_s,
@@ -120,6 +146,7 @@ def run_node(kind: str, args, make_node) -> int:
         status, error = 1, str(exc)
     finally:
         port.close()
+        threads_cpu = thread_cpu_s()  # before close: the telemetry threads are still there
         telemetry.close()
         if node is not None:
             report = node.report()
@@ -129,6 +156,7 @@ def run_node(kind: str, args, make_node) -> int:
             if resource is not None:  # CPU of the whole process (loop, telemetry, Rerun's threads)
                 usage = resource.getrusage(resource.RUSAGE_SELF)
                 report["cpu_s"] = {"user": usage.ru_utime, "system": usage.ru_stime}
+            report["threads_cpu_s"] = threads_cpu
             _write(args.report, lambda p: p.write_text(json.dumps(report, indent=1)))
             record = node.record()
             _write(args.record, lambda p: np.savez(p, **record))

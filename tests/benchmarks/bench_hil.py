@@ -1,7 +1,8 @@
 """HIL loop over the bus: real-time deadline misses and latency, lockstep speed beside the raw RTT.
 
     python tests/benchmarks/bench_hil.py [--realtime-s 60] [--lockstep-s 60] [--fifo]
-    python tests/benchmarks/bench_hil.py --telemetry [--realtime-s 60] [--lockstep-s 30] [--pairs 2]
+    python tests/benchmarks/bench_hil.py --telemetry [--realtime-s 60] [--ab-runs 3] [--ab-window 3]
+                                         [--lockstep-s 30] [--lockstep-runs 3] [--pairs 0]
 
 Runs, in one go and on the same default bus (udp_multicast, interface-local group, fresh ports):
   1. a real-time `hil demo` of --realtime-s seconds: deadline misses (all, and those inside host
@@ -10,6 +11,12 @@ Runs, in one go and on the same default bus (udp_multicast, interface-local grou
   3. the raw ping-pong round trip of the same bus (tests/benchmarks/bench_bus_roundtrip.py, busy
      polling as lockstep does, and blocking as real time does), so the lockstep figure can be read
      against what the bus itself allows.
+With --telemetry, instead: what telemetry (saved to a file, as `hil demo --rerun save=`) costs:
+  1. lockstep runs with and without it, interleaved: the loop time per control step;
+  2. real-time runs with telemetry on and off in alternate windows of the same run (`--rerun-ab`):
+     loop work per step and deadline misses of both kinds of window, so the host's drift from
+     minute to minute (tens of percent here) cancels out; and the CPU of the telemetry threads;
+  3. optionally (--pairs), pairs of whole real-time runs, one with telemetry and one without.
 Not a test: figures depend on the machine and its stalls. The last line is one JSON object.
 """
 
@@ -32,18 +39,22 @@ os.environ.setdefault("CI", "1")
 from hil.bus.config import parse_bus_spec  # noqa: E402
 from hil.demo import DemoOptions, run_demo  # noqa: E402
 from hil.scenario import load_scenario  # noqa: E402
+from hil.telemetry import TelemetrySession  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
 
-def demo(duration: float, lockstep: bool, fifo: bool, telemetry: bool = False) -> dict:
+def demo(duration: float, lockstep: bool, fifo: bool, telemetry: bool = False, ab_s: float | None = None) -> dict:
+    """One `hil demo`; with ``telemetry``, saved to a file as `hil demo --rerun save=` does (each
+    node writes a part, merged after the run); ``ab_s``: telemetry in alternate windows (--rerun-ab)."""
     scenario = load_scenario("paper-constant")
     with tempfile.TemporaryDirectory() as d:
-        tel = ["--rerun", f"save={d}/run.rrd"] if telemetry else ["--rerun", "off"]
-        opts = DemoOptions(scenario=scenario, scenario_ref="paper-constant", duration_s=duration,
-                           bus=parse_bus_spec(None), lockstep=lockstep, realtime_priority=fifo,
-                           telemetry_args=tel, run_dir=Path(d))
-        res = run_demo(opts)
+        sinks = [f"save={d}/run.rrd"] if telemetry else ["off"]
+        with TelemetrySession.for_parent(sinks, ab_period_s=ab_s, notify=lambda m: None) as session:
+            opts = DemoOptions(scenario=scenario, scenario_ref="paper-constant", duration_s=duration,
+                               bus=parse_bus_spec(None), lockstep=lockstep, realtime_priority=fifo,
+                               telemetry_args=session.child_args(), run_dir=Path(d))
+            res = run_demo(opts)
     if not res.ok:
         raise SystemExit(f"demo failed: {res.failures}")
     return res.reports
@@ -200,8 +211,11 @@ def main() -> None:
     ap.add_argument("--telemetry", action="store_true",
                     help="instead: telemetry off against save=file, side by side "
                          "(lockstep loop time, real-time misses)")
-    ap.add_argument("--pairs", type=int, default=2,
-                    help="with --telemetry: real-time runs off then on, this many pairs")
+    ap.add_argument("--ab-runs", type=int, default=3,
+                    help="with --telemetry: real-time runs with telemetry on and off in alternate windows")
+    ap.add_argument("--ab-window", type=float, default=3.0, help="with --telemetry: the windows, seconds")
+    ap.add_argument("--pairs", type=int, default=0,
+                    help="with --telemetry: also this many pairs of whole runs, one on and one off")
     args = ap.parse_args()
     result = {}
     if args.telemetry:
@@ -248,17 +262,91 @@ def main() -> None:
     print(json.dumps(result))
 
 
-def telemetry_overhead(args) -> None:
-    """Added loop time and deadline misses with telemetry on (save to a file) against off."""
-    loops = {False: [], True: []}
-    for _ in range(3):  # interleaved, so drifts of the machine's load hit both alike
-        for tel in (False, True):
-            p = demo(args.lockstep_s, True, False, tel)["plant"]
-            loops[tel].append(p["loop_wall_s"] / p["control_periods"])
-    off, on = sorted(loops[False])[1], sorted(loops[True])[1]
-    print(f"lockstep {args.lockstep_s:g} s, per control step (median of 3): telemetry off {off * 1e6:.1f} us, "
-          f"on {on * 1e6:.1f} us -> +{100 * (on / off - 1):.1f} %")
-    # Real time: pairs of runs, off then on, so that the host's phases hit both alike.
+def _pct(on: float, off: float) -> float:
+    return 100 * (on / off - 1)
+
+
+def _median(values: list[float]) -> float:
+    return float(np.median(values)) if values else float("nan")
+
+
+def telemetry_threads(rep: dict) -> tuple[float, float, float]:
+    """CPU seconds of a node's loop thread, its telemetry flusher, and all other threads (Rerun's)."""
+    th = rep.get("threads_cpu_s") or {}
+    loop = th.get("loop", 0.0)
+    flusher = sum(v for k, v in th.items() if k.startswith("hil-telemetry"))
+    return loop, flusher, sum(th.values()) - loop - flusher
+
+
+def ab_runs(args) -> dict:
+    """Real-time runs with telemetry on and off in alternate windows of one run (--rerun-ab)."""
+    per_run = {"plant": [], "controller": []}
+    pooled = {k: {"on": [0.0, 0], "off": [0.0, 0]} for k in per_run}  # sum of work, steps
+    misses = {"on": [0, 0, 0], "off": [0, 0, 0]}  # misses, of which in stalls, control periods
+    cpu = []
+    for run in range(args.ab_runs):
+        rep = demo(args.realtime_s, False, args.fifo, True, args.ab_window)
+        parts = []
+        for kind in ("plant", "controller"):
+            ab = rep[kind]["telemetry_ab"]
+            on, off = ab["on"]["work_s"], ab["off"]["work_s"]
+            per_run[kind].append((_pct(on["p50"], off["p50"]), _pct(on["mean"], off["mean"])))
+            for side in ("on", "off"):
+                w = ab[side]["work_s"]
+                pooled[kind][side][0] += w["mean"] * w["count"]
+                pooled[kind][side][1] += w["count"]
+            parts.append(f"{kind} work p50 {us(on['p50'])} against {us(off['p50'])} "
+                         f"({_pct(on['p50'], off['p50']):+.1f} %), mean {us(on['mean'])} against {us(off['mean'])} "
+                         f"({_pct(on['mean'], off['mean']):+.1f} %)")
+        ab = rep["plant"]["telemetry_ab"]
+        for side in ("on", "off"):
+            misses[side][0] += ab[side]["deadline_misses"]
+            misses[side][1] += ab[side]["deadline_misses_in_stalls"]
+            misses[side][2] += ab[side]["control_periods"]
+        threads = [telemetry_threads(rep[k]) for k in ("plant", "controller")]
+        cpu.append(threads)
+        print(f"real time {args.realtime_s:g} s, telemetry in alternate {args.ab_window:g} s windows, run {run + 1}: "
+              + "; ".join(parts))
+        a, b = ab["on"], ab["off"]
+        print(f"  deadline misses with telemetry {a['deadline_misses']} ({a['deadline_misses_in_stalls']} "
+              f"in host stalls) of {a['control_periods']} periods, without {b['deadline_misses']} "
+              f"({b['deadline_misses_in_stalls']} in host stalls) of {b['control_periods']}; "
+              f"all misses of the run {rep['plant']['deadline_misses']}")
+        print(f"  CPU of the whole run: plant loop {threads[0][0]:.2f} s, flusher {threads[0][1]:.2f} s, "
+              f"Rerun's threads {threads[0][2]:.2f} s; controller loop {threads[1][0]:.2f} s, flusher "
+              f"{threads[1][1]:.2f} s, Rerun's threads {threads[1][2]:.2f} s")
+    out = {"window_s": args.ab_window, "runs": args.ab_runs, "misses_on": misses["on"][0],
+           "misses_off": misses["off"][0], "misses_in_stalls_on": misses["on"][1],
+           "misses_in_stalls_off": misses["off"][1], "periods_on": misses["on"][2],
+           "periods_off": misses["off"][2]}
+    print(f"over {args.ab_runs} runs of {args.realtime_s:g} s, telemetry on against off in the same runs:")
+    for kind in ("plant", "controller"):
+        p50s = sorted(r[0] for r in per_run[kind])
+        means = sorted(r[1] for r in per_run[kind])
+        pool = _pct(pooled[kind]["on"][0] / pooled[kind]["on"][1], pooled[kind]["off"][0] / pooled[kind]["off"][1])
+        print(f"  {kind} work per step: p50 run by run {', '.join(f'{x:+.1f} %' for x in p50s)} (median "
+              f"{_median(p50s):+.1f} %); mean run by run {', '.join(f'{x:+.1f} %' for x in means)} (median "
+              f"{_median(means):+.1f} %); mean over all steps {pool:+.1f} %")
+        out[f"{kind}_work_p50_added_percent_median"] = _median(p50s)
+        out[f"{kind}_work_mean_added_percent_median"] = _median(means)
+        out[f"{kind}_work_mean_added_percent_pooled"] = pool
+        out[f"{kind}_work_p50_added_percent_runs"] = p50s
+    on, off = misses["on"], misses["off"]
+    print(f"  deadline misses with telemetry {on[0]} of {on[2]} periods ({100 * on[0] / max(1, on[2]):.3f} %, "
+          f"{on[1]} in host stalls), without {off[0]} of {off[2]} ({100 * off[0] / max(1, off[2]):.3f} %, "
+          f"{off[1]} in host stalls)")
+    flusher = _median([t[0][1] + t[1][1] for t in cpu])
+    rerun = _median([t[0][2] + t[1][2] for t in cpu])
+    loops = _median([t[0][0] + t[1][0] for t in cpu])
+    print(f"  CPU per run, both nodes (median): loops {loops:.2f} s, telemetry flushers {flusher:.2f} s, other "
+          f"threads (Rerun's, the parent watch) {rerun:.2f} s")
+    out.update(cpu_loops_s=loops, cpu_flushers_s=flusher, cpu_other_threads_s=rerun)
+    return out
+
+
+def whole_run_pairs(args) -> dict:
+    """Pairs of real-time runs, one with telemetry and one without (the host's drift between the
+    two runs of a pair is part of what this measures; see ab_runs for the steadier figure)."""
     runs = {False: [], True: []}
     for pair in range(args.pairs):
         # Alternate the order (off-on, on-off, ...), so that a drift of the host's noise over the
@@ -267,51 +355,49 @@ def telemetry_overhead(args) -> None:
             rep = demo(args.realtime_s, False, args.fifo, tel)
             p, c = rep["plant"], rep["controller"]
             r = {"misses": p["deadline_misses"], "in_stalls": p["deadline_misses_in_stalls"],
-                 "late_pickups": p["late_pickups"], "latency_p99": p["latency_s"]["p99"],
-                 "plant_late_p99": p["jitter_s"]["p99"], "controller_late_p99": c["jitter_s"]["p99"],
-                 "plant_work": p["work_s"]["mean"], "controller_work": c["work_s"]["mean"],
                  "plant_work_p50": p["work_s"]["p50"], "controller_work_p50": c["work_s"]["p50"],
-                 "plant_work_p99": p["work_s"]["p99"], "controller_work_p99": c["work_s"]["p99"]}
+                 "plant_work": p["work_s"]["mean"], "controller_work": c["work_s"]["mean"]}
             runs[tel].append(r)
             print(f"real time {args.realtime_s:g} s, pair {pair + 1}, telemetry {'on ' if tel else 'off'}: "
-                  f"deadline misses {r['misses']} ({r['in_stalls']} in host stalls; late pickups "
-                  f"{r['late_pickups']}), latency p99 {us(r['latency_p99'])}; wake-up lateness p99: plant "
-                  f"{us(r['plant_late_p99'])}, controller {us(r['controller_late_p99'])}; work per step: plant "
-                  f"mean {us(r['plant_work'])} p50 {us(r['plant_work_p50'])} p99 {us(r['plant_work_p99'])}, "
-                  f"controller mean {us(r['controller_work'])} p50 {us(r['controller_work_p50'])} "
-                  f"p99 {us(r['controller_work_p99'])}")
+                  f"deadline misses {r['misses']} ({r['in_stalls']} in host stalls); work per step: plant "
+                  f"p50 {us(r['plant_work_p50'])} mean {us(r['plant_work'])}, controller p50 "
+                  f"{us(r['controller_work_p50'])} mean {us(r['controller_work'])}")
+    out = {}
+    for key in ("plant_work_p50", "controller_work_p50"):
+        r = sorted(_pct(on[key], off[key]) for off, on in zip(runs[False], runs[True], strict=True))
+        print(f"  {key.replace('_', ' ')}, telemetry on against off, pair by pair: "
+              f"{', '.join(f'{x:+.1f} %' for x in r)}; median {_median(r):+.1f} %")
+        out[f"{key}_added_percent_median"] = _median(r)
+    out["misses_off"] = sum(r["misses"] for r in runs[False])
+    out["misses_on"] = sum(r["misses"] for r in runs[True])
+    print(f"  over {args.pairs} pairs: deadline misses off {out['misses_off']} against on {out['misses_on']}")
+    return out
 
-    def total(tel: bool, key: str) -> float:
-        return sum(r[key] for r in runs[tel])
 
-    def added(key: str) -> float:
-        return 100 * (total(True, key) / total(False, key) - 1)
-
-    # The mean carries the host stalls that fell inside a step (a few ms each, more in noisy
-    # minutes); the median is the typical step. Both are given.
-    added_plant, added_ctrl = added("plant_work"), added("controller_work")
-
-    # The host's speed drifts by tens of percent from minute to minute (the same code runs 1.5
-    # times as long in its slow phases): the ratio within each pair, run back to back, is the
-    # steadier figure. Its median over the pairs is given beside the ratio of the totals.
-    def pair_ratios(key: str) -> list[float]:
-        return sorted(100 * (on[key] / off[key] - 1) for off, on in zip(runs[False], runs[True], strict=True))
-
-    for key, label in (("plant_work_p50", "plant"), ("controller_work_p50", "controller")):
-        r = pair_ratios(key)
-        print(f"  {label} work p50, telemetry on against off, pair by pair: "
-              f"{', '.join(f'{x:+.1f} %' for x in r)}; median {r[len(r) // 2]:+.1f} %")
-    print(f"  over {args.pairs} pairs: added loop work with telemetry (means): plant {added_plant:+.1f} %, "
-          f"controller {added_ctrl:+.1f} %; (medians): plant {added('plant_work_p50'):+.1f} %, "
-          f"controller {added('controller_work_p50'):+.1f} %; deadline misses off {total(False, 'misses'):.0f} "
-          f"against on {total(True, 'misses'):.0f}")
-    print(json.dumps({"lockstep_step_off_us": off * 1e6, "lockstep_step_on_us": on * 1e6,
-                      "lockstep_added_percent": 100 * (on / off - 1),
-                      "realtime_work_added_percent_plant": added_plant,
-                      "realtime_work_added_percent_controller": added_ctrl,
-                      "realtime_work_p50_added_percent_plant": added("plant_work_p50"),
-                      "realtime_work_p50_added_percent_controller": added("controller_work_p50"),
-                      "realtime_runs_off": runs[False], "realtime_runs_on": runs[True]}))
+def telemetry_overhead(args) -> None:
+    """Added loop time and deadline misses with telemetry on (saved to a file) against off."""
+    result = {}
+    noise = host_noise()
+    print_noise("before", noise)
+    result["host_noise_before"] = noise
+    if args.lockstep_runs:
+        loops = {False: [], True: []}
+        for _ in range(args.lockstep_runs):  # interleaved, so drifts of the machine's load hit both alike
+            for tel in (False, True):
+                p = demo(args.lockstep_s, True, False, tel)["plant"]
+                loops[tel].append(p["loop_wall_s"] / p["control_periods"])
+        off, on = _median(loops[False]), _median(loops[True])
+        print(f"lockstep {args.lockstep_s:g} s, per control step (median of {args.lockstep_runs}): telemetry off "
+              f"{off * 1e6:.1f} us, on {on * 1e6:.1f} us -> {_pct(on, off):+.1f} %")
+        result["lockstep"] = {"step_off_us": off * 1e6, "step_on_us": on * 1e6, "added_percent": _pct(on, off)}
+    if args.ab_runs:
+        result["realtime_ab"] = ab_runs(args)
+    if args.pairs:
+        result["realtime_pairs"] = whole_run_pairs(args)
+    noise = host_noise()
+    print_noise("after", noise)
+    result["host_noise_after"] = noise
+    print(json.dumps(result))
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ from helpers_hil import bus_args, fresh_port, run_hil
 
 from hil.errors import HilError
 from hil.telemetry import TelemetrySession, open_telemetry, read_recording
-from hil.telemetry.ab import ABCounter, ABWindows
+from hil.telemetry.ab import ABCounter, ABWindows, neighbour_ratios
 from hil.telemetry.recorder import Telemetry, _Stream
 
 S = 1_000_000_000  # ns
@@ -28,6 +28,13 @@ def test_windows_alternate_and_leave_out_each_start():
     assert w.phase(3 * S + 700_000_000) is None and w.phase(3 * S + 750_000_000) is False
     with pytest.raises(HilError, match="too short; at least 1.5 s"):
         ABWindows.for_flush_period(1.0, 0.5)
+
+
+def test_neighbour_ratios_set_each_off_window_against_the_on_windows_around_it():
+    # window 1 (off) between 12 and 14, window 3 between 14 and 16; window 5 has no steps
+    assert neighbour_ratios([[0, 5, 12.0], [1, 5, 10.0], [2, 5, 14.0], [3, 5, 8.0], [4, 5, 16.0],
+                             [5, 0, 0.0]]) == pytest.approx([0.3, 0.875])
+    assert neighbour_ratios([[1, 3, 1.0]]) == []
 
 
 def test_counter_keeps_on_and_off_apart():
@@ -48,6 +55,10 @@ def test_counter_keeps_on_and_off_apart():
         assert s[side]["control_periods"] == 2 * 1.5 / h / 2
         assert s[side]["work_s"]["p50"] == pytest.approx(work, rel=0.01)
         assert s[side]["work_s"]["max"] == work
+    assert [k for k, _, _ in s["windows"]] == [0, 1, 2, 3]
+    assert [n for _, n, _ in s["windows"]] == [1.5 / h] * 4
+    assert [m for _, _, m in s["windows"]] == pytest.approx([20e-6, 10e-6, 20e-6, 10e-6])
+    assert neighbour_ratios(s["windows"]) == pytest.approx([1.0, 1.0])  # on is twice off
     # misses every 0.25 s; per counted 1.5 s: 6 of them, half in stalls
     assert s["on"]["deadline_misses"] == s["off"]["deadline_misses"] == 12
     assert s["on"]["deadline_misses_in_stalls"] == s["off"]["deadline_misses_in_stalls"] == 6
@@ -148,6 +159,7 @@ def test_demo_splits_a_real_time_run(tmp_path):
             assert 0.9 * 2 * per_window <= ab[side]["steps"] <= 2 * per_window, (side, ab)
             assert ab[side]["work_s"]["p50"] > 0
     p = plant["telemetry_ab"]
+    assert [w[0] for w in p["windows"]] == [0, 1, 2, 3]
     assert p["on"]["control_periods"] == p["off"]["control_periods"] == 600
     assert p["on"]["deadline_misses"] + p["off"]["deadline_misses"] <= plant["deadline_misses"]
     rec = read_recording(out)

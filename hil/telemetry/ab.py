@@ -76,13 +76,18 @@ class _Side:
 
 
 class ABCounter:
-    """A node's loop figures, counted apart for on and off windows (settling parts left out)."""
+    """A node's loop figures, counted apart for on and off windows (settling parts left out).
 
-    __slots__ = ("windows", "_sides")
+    Besides the two sides' distributions it keeps each window's mean work (two numbers a window),
+    so that a window can be set against its neighbours: the host's speed drifts over seconds too.
+    """
+
+    __slots__ = ("windows", "_sides", "_window_work")
 
     def __init__(self, windows: ABWindows) -> None:
         self.windows = windows
         self._sides = {True: _Side(), False: _Side()}
+        self._window_work: dict[int, list] = {}  # window index -> [total work, steps]
 
     def _side(self, sim_time_s: float) -> _Side | None:
         phase = self.windows.phase(int(round(sim_time_s * 1e9)))
@@ -96,10 +101,19 @@ class ABCounter:
 
     def worked(self, sim_time_s: float, work_s: float) -> None:
         """The busy time of the loop step at this sim time."""
-        side = self._side(sim_time_s)
-        if side is not None:
-            side.steps += 1
-            side.work.add(work_s)
+        w = self.windows
+        k, r = divmod(int(round(sim_time_s * 1e9)), w.period_ns)
+        if r < w.settle_ns:
+            return
+        side = self._sides[not k & 1]
+        side.steps += 1
+        side.work.add(work_s)
+        acc = self._window_work.get(k)
+        if acc is None:
+            self._window_work[k] = [work_s, 1]
+        else:
+            acc[0] += work_s
+            acc[1] += 1
 
     def missed(self, sim_time_s: float, in_stall: bool = False) -> None:
         """The control period at this sim time missed its deadline."""
@@ -109,7 +123,25 @@ class ABCounter:
             side.misses_in_stalls += in_stall
 
     def summary(self) -> dict:
-        return {**self.windows.describe(), "on": self._sides[True].summary(), "off": self._sides[False].summary()}
+        """Both sides, and ``windows``: ``[index, steps, mean work]`` of each window (even: on)."""
+        return {**self.windows.describe(), "on": self._sides[True].summary(), "off": self._sides[False].summary(),
+                "windows": [[k, n, total / n] for k, (total, n) in sorted(self._window_work.items())]}
+
+
+def neighbour_ratios(windows: list[list]) -> list[float]:
+    """Each off window's mean work against the mean of the on windows next to it, as on / off - 1.
+
+    A window's neighbours ran seconds before and after it, so a drift of the host's speed over
+    the run mostly cancels; windows with no counted step on either side are left out.
+    """
+    mean = {int(k): m for k, n, m in windows if n}
+    out = []
+    for k, m in mean.items():
+        if k & 1 and m > 0:
+            around = [mean[j] for j in (k - 1, k + 1) if j in mean]
+            if around:
+                out.append(sum(around) / len(around) / m - 1)
+    return out
 
 
 def ab_counter(telemetry) -> ABCounter | None:

@@ -40,6 +40,7 @@ from hil.bus.config import parse_bus_spec  # noqa: E402
 from hil.demo import DemoOptions, run_demo  # noqa: E402
 from hil.scenario import load_scenario  # noqa: E402
 from hil.telemetry import TelemetrySession  # noqa: E402
+from hil.telemetry.ab import neighbour_ratios  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -284,6 +285,7 @@ def ab_runs(args) -> dict:
     pooled = {k: {"on": [0.0, 0], "off": [0.0, 0]} for k in per_run}  # sum of work, steps
     misses = {"on": [0, 0, 0], "off": [0, 0, 0]}  # misses, of which in stalls, control periods
     cpu = []
+    neighbours = {"plant": [], "controller": []}  # each off window against the on windows around it
     for run in range(args.ab_runs):
         rep = demo(args.realtime_s, False, args.fifo, True, args.ab_window)
         parts = []
@@ -291,6 +293,7 @@ def ab_runs(args) -> dict:
             ab = rep[kind]["telemetry_ab"]
             on, off = ab["on"]["work_s"], ab["off"]["work_s"]
             per_run[kind].append((_pct(on["p50"], off["p50"]), _pct(on["mean"], off["mean"])))
+            neighbours[kind] += [100 * r for r in neighbour_ratios(ab["windows"])]
             for side in ("on", "off"):
                 w = ab[side]["work_s"]
                 pooled[kind][side][0] += w["mean"] * w["count"]
@@ -331,6 +334,14 @@ def ab_runs(args) -> dict:
         out[f"{kind}_work_mean_added_percent_median"] = _median(means)
         out[f"{kind}_work_mean_added_percent_pooled"] = pool
         out[f"{kind}_work_p50_added_percent_runs"] = p50s
+        nb = np.asarray(neighbours[kind])
+        if nb.size:
+            q1, med, q3 = np.percentile(nb, [25, 50, 75])
+            print(f"  {kind} mean work of each off window against the on windows around it ({nb.size} windows): "
+                  f"median {med:+.1f} %, quartiles {q1:+.1f} % and {q3:+.1f} %, {int((nb > 0).sum())} of "
+                  f"{nb.size} windows higher with telemetry")
+            out[f"{kind}_window_added_percent_median"] = float(med)
+            out[f"{kind}_window_added_percent_quartiles"] = [float(q1), float(q3)]
     on, off = misses["on"], misses["off"]
     print(f"  deadline misses with telemetry {on[0]} of {on[2]} periods ({100 * on[0] / max(1, on[2]):.3f} %, "
           f"{on[1]} in host stalls), without {off[0]} of {off[2]} ({100 * off[0] / max(1, off[2]):.3f} %, "

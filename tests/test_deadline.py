@@ -17,6 +17,7 @@ import can
 import pytest
 
 from hil.bus.codec import Codec
+from hil.cli.demo import miss_reasons
 from hil.nodes.controller import ControllerNode, ControllerNodeConfig
 from hil.nodes.plant import PlantNode, PlantNodeConfig
 from hil.nodes.port import BusPort
@@ -91,6 +92,9 @@ def test_command_after_the_deadline_is_a_miss_even_when_taken_in(buses, plant):
     assert not plant._take_command(0, counter, sent + WAIT)
     assert (plant.deadline_misses, plant.late_pickups, plant.late_commands) == (1, 0, 1)
     assert plant.u_command == pytest.approx(1.5, abs=1e-3), "the late command is still the newest one"
+    ((t, kind, latency),) = plant.miss_details
+    assert (t, kind) == (0.0, "late") and latency == pytest.approx(2e-3, abs=0.5e-3)
+    assert plant.report()["deadline_misses_by_kind"] == {"stall": 0, "late": 1, "older": 0, "none": 0}
 
 
 def test_command_for_an_older_sample_is_a_miss(buses, plant):
@@ -102,6 +106,29 @@ def test_command_for_an_older_sample_is_a_miss(buses, plant):
     _command(peer_bus, CONTROLLER, older, time.time())
     assert not plant._take_command(2, counter, sent + WAIT)
     assert plant.deadline_misses == 1
+    assert plant.report()["deadline_miss_details"] == [{"t_s": 2 * plant.h, "kind": "older", "latency_s": None}]
+
+
+def test_missing_command_is_a_miss_and_its_latency_is_filled_in_when_it_comes(buses, plant):
+    _, peer_bus = buses
+    sent = plant.clock() - 2e-3
+    counter = plant._publish_sensors(4, sent)
+    assert not plant._take_command(4, counter, sent + WAIT)
+    assert plant.miss_details == [[4 * plant.h, "none", None]]
+    _command(peer_bus, CONTROLLER, counter, time.time())  # it comes, 2 ms after its sample
+    plant._drain(5)
+    assert plant.miss_details[0][1] == "none" and plant.miss_details[0][2] == pytest.approx(2e-3, abs=0.5e-3)
+    assert "1 no command for the sample (it came 2." in miss_reasons(plant.report())
+
+
+def test_miss_reasons_read_like_a_sentence():
+    plant = {"deadline_misses_by_kind": {"stall": 2, "late": 2, "older": 0, "none": 1},
+             "deadline_miss_details": [{"t_s": 0.1, "kind": "late", "latency_s": 1.2e-3},
+                                       {"t_s": 0.2, "kind": "late", "latency_s": 1.6e-3},
+                                       {"t_s": 0.3, "kind": "none", "latency_s": None}]}
+    assert miss_reasons(plant) == ("2 the host stalled through the step; 2 the command came after the deadline "
+                                   "(they came 1.20 ms to 1.60 ms after the sample); 1 no command for the sample")
+    assert miss_reasons({"deadline_misses_by_kind": {"stall": 0}}) == ""
 
 
 @pytest.mark.parametrize("stamp_offset_s", [-12.5, -3600.0, 2.0])

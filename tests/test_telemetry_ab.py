@@ -47,7 +47,7 @@ def test_counter_keeps_on_and_off_apart():
         if step % 2 == 0:
             c.period(t)
             if step % 200 == 0:
-                c.missed(t, in_stall=step % 400 == 0)
+                c.missed(t, "stall" if step % 400 == 0 else "late")
     s = c.summary()
     assert s["period_s"] == 2.0 and s["settle_s"] == 0.5
     for side, work in (("on", 20e-6), ("off", 10e-6)):
@@ -62,6 +62,7 @@ def test_counter_keeps_on_and_off_apart():
     # misses every 0.25 s; per counted 1.5 s: 6 of them, half in stalls
     assert s["on"]["deadline_misses"] == s["off"]["deadline_misses"] == 12
     assert s["on"]["deadline_misses_in_stalls"] == s["off"]["deadline_misses_in_stalls"] == 6
+    assert s["on"]["deadline_misses_by_kind"] == s["off"]["deadline_misses_by_kind"] == {"stall": 6, "late": 6}
 
 
 def test_groups_log_only_in_on_windows(tmp_path):

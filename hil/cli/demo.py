@@ -87,6 +87,9 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
                    f"late commands applied {p['late_commands']}; "
                    f"on time but taken in late by a held-up plant {p['late_pickups']}; "
                    f"late samples withheld {p['withheld_samples']}")
+        why = miss_reasons(p)
+        if why:
+            out.append(f"  why: {why}")
         lat = p["latency_s"]
         out.append(f"sensor-to-command latency: p50 {_us(lat, 'p50')}, p99 {_us(lat, 'p99')}, max {_us(lat, 'max')}")
         if p.get("jitter_s"):
@@ -107,6 +110,26 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
         out.append(f"CAN log: {res.can_log_frames} frames written to {res.can_log}")
     out.append(f"wall time {res.wall_time_s:.1f} s")
     return "\n".join(out)
+
+
+def miss_reasons(plant: dict) -> str:
+    """The plant's deadline misses by kind, with how late the missed commands came."""
+    kinds = {k: v for k, v in (plant.get("deadline_misses_by_kind") or {}).items() if v}
+    if not kinds:
+        return ""
+    words = {"stall": "the host stalled through the step", "late": "the command came after the deadline",
+             "older": "the command answered an older sample", "none": "no command for the sample",
+             "unknown": "not recorded"}
+    parts = []
+    for kind, n in kinds.items():
+        text = f"{n} {words.get(kind, kind)}"
+        lats = sorted(d["latency_s"] for d in plant.get("deadline_miss_details") or []
+                      if d["kind"] == kind and d["latency_s"] is not None)
+        if lats and kind != "stall":
+            text += (f" ({'it' if len(lats) == 1 else 'they'} came {_us({'v': lats[0]}, 'v')}"
+                     + (f" to {_us({'v': lats[-1]}, 'v')}" if len(lats) > 1 else "") + " after the sample)")
+        parts.append(text)
+    return "; ".join(parts)
 
 
 def format_ab(reports: dict) -> str | None:

@@ -62,6 +62,13 @@ LOG = logging.getLogger(__name__)
 # publish the next sample on time (the work takes about 0.1 ms warm).
 INTEGRATE_BUDGET_S = 0.15e-3
 MAX_MISS_TIMES = 10_000
+MAX_MISS_DETAILS = 1_000
+
+# Why a control period missed its deadline (``deadline_miss_details``):
+MISS_STALL = "stall"  # the host stalled through the step: no sample went out
+MISS_LATE = "late"  # the command for the sample came, after the deadline
+MISS_OLDER = "older"  # a command came, but computed from an older sample
+MISS_NONE = "none"  # no command for the sample by the time the plant went on
 
 # Columns of the plant's per-step record.
 RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "u", "d", "p_s", "p_l", "fresh_command")
@@ -114,6 +121,9 @@ class PlantNode:
         self.sent_step = [-1] * 16
         self.deadline_misses = 0
         self.miss_times: list[float] = []  # sim time of each miss (the first MAX_MISS_TIMES): when they came
+        # [sim time, kind, latency of the missed sample's command (None: never came)], the first MAX_MISS_DETAILS
+        self.miss_details: list[list] = []
+        self._missed = (-1, None)  # alive counter of the newest sample that missed, and its detail
         self.misses_in_stalls = 0
         self.late_commands = 0  # misses whose command came after the deadline, before the step was integrated
         self.late_pickups = 0  # commands in by the deadline that the plant, held up, took in after it
@@ -154,6 +164,11 @@ class PlantNode:
             if self.sent_step[echo] >= 0:
                 self._latency_last = arrival - self.sent_at[echo]
                 self.latency.add(self._latency_last)
+                if echo == self._missed[0]:  # the command of a sample that missed: how late it came
+                    detail = self._missed[1]
+                    if detail is not None and detail[2] is None:
+                        detail[2] = self._latency_last
+                    self._missed = (-1, None)
             return expect is None or echo == expect
         if name == "ControllerHeartbeat":
             self.controller_state = int(sig["NodeState"])
@@ -175,11 +190,16 @@ class PlantNode:
         got = self._wait_command(step, counter, deadline)
         if not got:
             self._drain(step)  # held up past the deadline, the plant may find the command queued
-        if self.last_command_step == step and self._cmd_echo == counter and self._cmd_arrival <= deadline:
+        came = self.last_command_step == step
+        if came and self._cmd_echo == counter and self._cmd_arrival <= deadline:
             if not got:
                 self.late_pickups += 1
             return True
-        self._miss(step)
+        if came and self._cmd_echo == counter:
+            self._miss(step, MISS_LATE, self._latency_last)
+        else:
+            detail = self._miss(step, MISS_OLDER if came else MISS_NONE)
+            self._missed = (counter, detail)  # filled in if its command still comes
         if self.fresh:
             self.late_commands += 1
         return False
@@ -245,13 +265,20 @@ class PlantNode:
             self.state_changes.append((t, state))
             self.tel.state(PLANT, int(round(t * 1e9)), state)
 
-    def _miss(self, step: int, in_stall: bool = False) -> None:
+    def _miss(self, step: int, kind: str, latency: float | None = None) -> list | None:
+        """Count a deadline miss of the control period at ``step``; returns its detail record."""
+        t = step * self.h
         self.deadline_misses += 1
-        self.misses_in_stalls += in_stall
+        self.misses_in_stalls += kind == MISS_STALL
         if len(self.miss_times) < MAX_MISS_TIMES:
-            self.miss_times.append(step * self.h)
+            self.miss_times.append(t)
         if self.ab is not None:
-            self.ab.missed(step * self.h, in_stall)
+            self.ab.missed(t, kind)
+        if len(self.miss_details) < MAX_MISS_DETAILS:
+            detail = [t, kind, latency]
+            self.miss_details.append(detail)
+            return detail
+        return None
 
     def _watchdog(self, step: int, t: float, now: float) -> None:
         """Choose the voltage to apply this step."""
@@ -351,7 +378,7 @@ class PlantNode:
                 # the skipped steps (no burst), and their control boundaries count as misses.
                 for _ in range(min(skipped, self.n_steps - step)):
                     if step % ratio == 0:
-                        self._miss(step, in_stall=True)
+                        self._miss(step, MISS_STALL)
                         if ab is not None:
                             ab.period(step * self.h)
                     self.stalled_since_command += 1
@@ -439,6 +466,17 @@ class PlantNode:
 
     # ------------------------------------------------------------------ results
 
+    def _misses_by_kind(self) -> dict[str, int]:
+        """All misses by kind; past MAX_MISS_DETAILS the ones not in a stall are ``unknown``."""
+        kinds = {k: 0 for k in (MISS_STALL, MISS_LATE, MISS_OLDER, MISS_NONE)}
+        for _, kind, _ in self.miss_details:
+            kinds[kind] += 1
+        kinds[MISS_STALL] = self.misses_in_stalls
+        rest = self.deadline_misses - sum(kinds.values())
+        if rest:
+            kinds["unknown"] = rest
+        return kinds
+
     def record(self) -> dict[str, np.ndarray]:
         return rows_to_columns(self.rows, RECORD_COLUMNS)
 
@@ -456,6 +494,8 @@ class PlantNode:
             "command_wait_s": self.command_wait_s,
             "deadline_misses_in_stalls": self.misses_in_stalls,
             "deadline_miss_times_s": self.miss_times,
+            "deadline_miss_details": [{"t_s": t, "kind": kind, "latency_s": lat} for t, kind, lat in self.miss_details],
+            "deadline_misses_by_kind": self._misses_by_kind(),
             "control_periods": (self.steps_done + self.ratio - 1) // self.ratio,
             "late_commands": self.late_commands,
             "late_pickups": self.late_pickups,

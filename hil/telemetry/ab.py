@@ -61,7 +61,7 @@ class ABWindows:
 
 
 class _Side:
-    __slots__ = ("work", "steps", "periods", "misses", "misses_in_stalls")
+    __slots__ = ("work", "steps", "periods", "misses", "misses_in_stalls", "misses_by_kind")
 
     def __init__(self) -> None:
         self.work = TimingStats()
@@ -69,10 +69,12 @@ class _Side:
         self.periods = 0  # control periods (boundaries) counted
         self.misses = 0
         self.misses_in_stalls = 0
+        self.misses_by_kind: dict[str, int] = {}
 
     def summary(self) -> dict:
         return {"work_s": self.work.summary(), "steps": self.steps, "control_periods": self.periods,
-                "deadline_misses": self.misses, "deadline_misses_in_stalls": self.misses_in_stalls}
+                "deadline_misses": self.misses, "deadline_misses_in_stalls": self.misses_in_stalls,
+                "deadline_misses_by_kind": dict(self.misses_by_kind)}
 
 
 class ABCounter:
@@ -115,12 +117,14 @@ class ABCounter:
             acc[0] += work_s
             acc[1] += 1
 
-    def missed(self, sim_time_s: float, in_stall: bool = False) -> None:
-        """The control period at this sim time missed its deadline."""
+    def missed(self, sim_time_s: float, kind: str = "none") -> None:
+        """The control period at this sim time missed its deadline; ``kind`` says why (``stall``: a
+        host stall, see :mod:`hil.nodes.plant`)."""
         side = self._side(sim_time_s)
         if side is not None:
             side.misses += 1
-            side.misses_in_stalls += in_stall
+            side.misses_in_stalls += kind == "stall"
+            side.misses_by_kind[kind] = side.misses_by_kind.get(kind, 0) + 1
 
     def summary(self) -> dict:
         """Both sides, and ``windows``: ``[index, steps, mean work]`` of each window (even: on)."""

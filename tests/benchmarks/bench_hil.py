@@ -284,6 +284,7 @@ def ab_runs(args) -> dict:
     per_run = {"plant": [], "controller": []}
     pooled = {k: {"on": [0.0, 0], "off": [0.0, 0]} for k in per_run}  # sum of work, steps
     misses = {"on": [0, 0, 0], "off": [0, 0, 0]}  # misses, of which in stalls, control periods
+    kinds = {"on": {}, "off": {}}  # misses by kind (see hil.nodes.plant)
     cpu = []
     neighbours = {"plant": [], "controller": []}  # each off window against the on windows around it
     for run in range(args.ab_runs):
@@ -306,6 +307,8 @@ def ab_runs(args) -> dict:
             misses[side][0] += ab[side]["deadline_misses"]
             misses[side][1] += ab[side]["deadline_misses_in_stalls"]
             misses[side][2] += ab[side]["control_periods"]
+            for kind, n in ab[side]["deadline_misses_by_kind"].items():
+                kinds[side][kind] = kinds[side].get(kind, 0) + n
         threads = [telemetry_threads(rep[k]) for k in ("plant", "controller")]
         cpu.append(threads)
         print(f"real time {args.realtime_s:g} s, telemetry in alternate {args.ab_window:g} s windows, run {run + 1}: "
@@ -346,6 +349,8 @@ def ab_runs(args) -> dict:
     print(f"  deadline misses with telemetry {on[0]} of {on[2]} periods ({100 * on[0] / max(1, on[2]):.3f} %, "
           f"{on[1]} in host stalls), without {off[0]} of {off[2]} ({100 * off[0] / max(1, off[2]):.3f} %, "
           f"{off[1]} in host stalls)")
+    print(f"  deadline misses by kind (see hil.nodes.plant), with telemetry {kinds['on']}, without {kinds['off']}")
+    out.update(miss_kinds_on=kinds["on"], miss_kinds_off=kinds["off"])
     flusher = _median([t[0][1] + t[1][1] for t in cpu])
     rerun = _median([t[0][2] + t[1][2] for t in cpu])
     loops = _median([t[0][0] + t[1][0] for t in cpu])

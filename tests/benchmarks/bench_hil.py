@@ -45,12 +45,16 @@ from hil.telemetry.ab import neighbour_ratios  # noqa: E402
 HERE = Path(__file__).resolve().parent
 
 
+SINK = "save"  # --sink: where telemetry goes when it is on
+
+
 def demo(duration: float, lockstep: bool, fifo: bool, telemetry: bool = False, ab_s: float | None = None) -> dict:
-    """One `hil demo`; with ``telemetry``, saved to a file as `hil demo --rerun save=` does (each
-    node writes a part, merged after the run); ``ab_s``: telemetry in alternate windows (--rerun-ab)."""
+    """One `hil demo`; with ``telemetry``, to the --sink: ``save`` as `hil demo --rerun save=` does
+    (each node writes a part, merged after the run), ``serve`` to a gRPC server and web viewer on
+    127.0.0.1 that no browser watches; ``ab_s``: telemetry in alternate windows (--rerun-ab)."""
     scenario = load_scenario("paper-constant")
     with tempfile.TemporaryDirectory() as d:
-        sinks = [f"save={d}/run.rrd"] if telemetry else ["off"]
+        sinks = ([f"save={d}/run.rrd"] if SINK == "save" else [SINK]) if telemetry else ["off"]
         with TelemetrySession.for_parent(sinks, ab_period_s=ab_s, notify=lambda m: None) as session:
             opts = DemoOptions(scenario=scenario, scenario_ref="paper-constant", duration_s=duration,
                                bus=parse_bus_spec(None), lockstep=lockstep, realtime_priority=fifo,
@@ -215,11 +219,15 @@ def main() -> None:
     ap.add_argument("--ab-runs", type=int, default=3,
                     help="with --telemetry: real-time runs with telemetry on and off in alternate windows")
     ap.add_argument("--ab-window", type=float, default=3.0, help="with --telemetry: the windows, seconds")
+    ap.add_argument("--sink", choices=("save", "serve"), default="save",
+                    help="with --telemetry: save to a file, or serve (gRPC and web viewer on 127.0.0.1, no browser)")
     ap.add_argument("--pairs", type=int, default=0,
                     help="with --telemetry: also this many pairs of whole runs, one on and one off")
     args = ap.parse_args()
     result = {}
     if args.telemetry:
+        global SINK
+        SINK = args.sink
         telemetry_overhead(args)
         return
 

@@ -141,6 +141,11 @@ def test_demo_refuses_ab_it_cannot_measure(tmp_path, extra, message):
     assert not (tmp_path / "r.rrd").exists()
 
 
+def test_simulate_has_no_ab_option(tmp_path):
+    run = run_hil(["simulate", "--rerun", f"save={tmp_path / 's.rrd'}", "--rerun-ab", "3"], timeout=60)
+    assert run.returncode == 2 and "unrecognized arguments: --rerun-ab" in run.stderr
+
+
 @pytest.mark.bus
 def test_demo_splits_a_real_time_run(tmp_path):
     """A 6 s run in 1.5 s windows: both nodes report work for both kinds; the file holds on windows only."""
@@ -163,6 +168,9 @@ def test_demo_splits_a_real_time_run(tmp_path):
     assert [w[0] for w in p["windows"]] == [0, 1, 2, 3]
     assert p["on"]["control_periods"] == p["off"]["control_periods"] == 600
     assert p["on"]["deadline_misses"] + p["off"]["deadline_misses"] <= plant["deadline_misses"]
+    for rep, node in ((plant, "plant"), (controller, "controller")):
+        threads = rep["threads_cpu_s"]  # CPU by thread: the loop did the work, the flusher little
+        assert threads["loop"] > 0.5 and threads[f"hil-telemetry-{node}"] < threads["loop"] / 5, threads
     rec = read_recording(out)
     for ent in ("/plant/position/x", "/controller/command/u"):
         t, _ = rec[ent]

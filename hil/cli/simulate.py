@@ -27,7 +27,7 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--export", type=Path, metavar="RUN.csv",
                    help="write one row per control step (t, x, x_d, u, d_hat, d, ...)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write the paper's four panels as PNG")
-    add_telemetry_arguments(p)
+    add_telemetry_arguments(p, ab=False)  # an unpaced run has no loop work to compare
     p.set_defaults(func=run)
 
 

@@ -243,13 +243,15 @@ class TelemetryOptions:
     ab_period_s: float | None = None
 
 
-def add_telemetry_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--rerun`` and the hidden options a parent uses to make its children join its recording."""
+def add_telemetry_arguments(parser: argparse.ArgumentParser, *, ab: bool = True) -> None:
+    """Add ``--rerun`` and the hidden options a parent uses to make its children join its recording;
+    with ``ab``, ``--rerun-ab`` too (for the paced loops: ``hil demo``, ``plant``, ``controller``)."""
     parser.add_argument("--rerun", action="append", metavar="SINK", default=None, help=RERUN_HELP)
-    parser.add_argument("--rerun-ab", type=positive_float, default=None, metavar="S",
-                        help="measure what telemetry costs the loop: log only in alternate windows of S "
-                             "seconds of sim time and report the loop's work and deadline misses for "
-                             "windows with and without telemetry apart (real time; S at least 1.5)")
+    if ab:
+        parser.add_argument("--rerun-ab", type=positive_float, default=None, metavar="S",
+                            help="measure what telemetry costs the loop: log only in alternate windows of S "
+                                 "seconds of sim time and report the loop's work and deadline misses for "
+                                 "windows with and without telemetry apart (real time; S at least 1.5)")
     parser.add_argument("--rerun-recording-id", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--rerun-app-id", default=APP_ID, help=argparse.SUPPRESS)
     parser.add_argument("--rerun-no-blueprint", action="store_true", default=False, help=argparse.SUPPRESS)

@@ -668,3 +668,26 @@ def test_paced_flusher_works_only_while_the_loop_sleeps(tmp_path):
     assert st["sinks"][f"save={path}"]["sent_rows"] == n and st["rows_dropped"] == 0
     t, v = read_recording(path)["/plant/position/x"]
     assert len(t) == n and v[-1] == n - 1
+
+
+def test_helper_processes_run_in_the_background_of_the_loops(tmp_path):
+    """A viewer or server takes only the CPU the real-time loops leave (SCHED_IDLE, via chrt)."""
+    if not hasattr(os, "sched_getscheduler") or not sinks.shutil.which("chrt"):
+        pytest.skip("no SCHED_IDLE here")
+    helper = HelperProcess([sys.executable, "-c", "import time; time.sleep(30)"], "sleeper",
+                           log_path=tmp_path / "sleeper.log")
+    normal = HelperProcess([sys.executable, "-c", "import time; time.sleep(30)"], "sleeper",
+                           log_path=tmp_path / "normal.log", background=False)
+    try:
+        deadline = time.monotonic() + 10
+        while "sleep" not in Path(f"/proc/{helper.pid}/cmdline").read_text() and time.monotonic() < deadline:
+            time.sleep(0.02)  # until chrt has exec'd the command (same pid)
+        assert os.sched_getscheduler(helper.pid) == os.SCHED_IDLE
+        assert os.sched_getscheduler(normal.pid) == os.SCHED_OTHER
+        assert helper.alive()
+    finally:
+        helper.stop()
+        normal.stop()
+    assert not helper.alive()
+    with pytest.raises(HilError, match="cannot start rerun-viewer .*not found or not executable"):
+        HelperProcess([str(tmp_path / "no-such-rerun")], "rerun-viewer")

@@ -39,6 +39,7 @@ import shutil
 import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import time
 import urllib.parse
@@ -337,12 +338,30 @@ def pick_port(preferred: int, host: str = LOCALHOST) -> int:
     return free_port(host)
 
 
-class HelperProcess:
-    """A ``rerun`` helper process in a session of its own, stopped by signalling its group."""
+def _in_background(argv: Sequence[str]) -> list[str]:
+    """``argv`` under SCHED_IDLE (``chrt --idle``, which execs it), where that exists.
 
-    def __init__(self, argv: Sequence[str], name: str, log_path: Path | None = None) -> None:
+    The viewer and the server share the host with the real-time loops: they take only the CPU the
+    loops leave. With the server at normal priority, the loops' work per step rose by 7 to 9 % in
+    the telemetry benchmark's ``--sink serve`` runs, against 1 to 4 % for a file.
+    """
+    chrt = shutil.which("chrt") if sys.platform.startswith("linux") else None
+    return [chrt, "--idle", "0", *argv] if chrt else list(argv)
+
+
+class HelperProcess:
+    """A ``rerun`` helper process in a session of its own, stopped by signalling its group.
+
+    It runs under SCHED_IDLE where ``chrt`` exists (``background=False`` for normal priority).
+    """
+
+    def __init__(self, argv: Sequence[str], name: str, log_path: Path | None = None, *,
+                 background: bool = True) -> None:
         self.name = name
         self.argv = list(argv)
+        if not self.argv or shutil.which(self.argv[0]) is None:
+            raise HilError(f"cannot start {name} ({self.argv[0] if self.argv else 'no command'}): "
+                           "not found or not executable")
         if log_path is None:
             fd, tmp = tempfile.mkstemp(prefix=f"hil-{name}-", suffix=".log")
             os.close(fd)
@@ -350,7 +369,8 @@ class HelperProcess:
         self.log_path = log_path
         with open(self.log_path, "ab") as log:
             try:
-                self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=log, stderr=log,
+                self.proc = subprocess.Popen(_in_background(self.argv) if background else self.argv,
+                                             stdin=subprocess.DEVNULL, stdout=log, stderr=log,
                                              start_new_session=True)
             except OSError as exc:
                 raise HilError(f"cannot start {name} ({self.argv[0]}): {exc.strerror or exc}") from None

@@ -341,9 +341,11 @@ def pick_port(preferred: int, host: str = LOCALHOST) -> int:
 def _in_background(argv: Sequence[str]) -> list[str]:
     """``argv`` under SCHED_IDLE (``chrt --idle``, which execs it), where that exists.
 
-    The viewer and the server share the host with the real-time loops: they take only the CPU the
-    loops leave. With the server at normal priority, the loops' work per step rose by 7 to 9 % in
-    the telemetry benchmark's ``--sink serve`` runs, against 1 to 4 % for a file.
+    The viewer and the server share the host with the real-time loops: they should take only the
+    CPU the loops leave. Measured with a server that no browser watches, it made no difference
+    that could be told apart (3 alternating 60 s runs each way of ``bench_hil.py --telemetry
+    --sink serve``: the plant's added work p50 0.0 % to +3.5 % under SCHED_IDLE, -3.4 % to +3.5 %
+    at normal priority); a viewer that renders, or a browser on the server, costs more CPU.
     """
     chrt = shutil.which("chrt") if sys.platform.startswith("linux") else None
     return [chrt, "--idle", "0", *argv] if chrt else list(argv)

@@ -287,12 +287,30 @@ def telemetry_threads(rep: dict) -> tuple[float, float, float]:
     return loop, flusher, sum(th.values()) - loop - flusher
 
 
+# A host stall or slow phase of tens of ms makes a run of misses, one every period: counted one by
+# one, a single such event outweighs everything else.
+BURST_GAP_S = 0.05
+
+
+def miss_bursts(details: list[dict], period_s: float, settle_s: float) -> dict[str, int]:
+    """Bursts of deadline misses in the counted parts of on and off windows (``--rerun-ab``)."""
+    out = {"on": 0, "off": 0}
+    last = None
+    for d in sorted(details, key=lambda d: d["t_s"]):
+        k, r = divmod(d["t_s"], period_s)
+        if r >= settle_s and (last is None or d["t_s"] - last > BURST_GAP_S):
+            out["off" if int(k) % 2 else "on"] += 1
+        last = d["t_s"]
+    return out
+
+
 def ab_runs(args) -> dict:
     """Real-time runs with telemetry on and off in alternate windows of one run (--rerun-ab)."""
     per_run = {"plant": [], "controller": []}
     pooled = {k: {"on": [0.0, 0], "off": [0.0, 0]} for k in per_run}  # sum of work, steps
     misses = {"on": [0, 0, 0], "off": [0, 0, 0]}  # misses, of which in stalls, control periods
     kinds = {"on": {}, "off": {}}  # misses by kind (see hil.nodes.plant)
+    bursts = {"on": 0, "off": 0}  # misses closer than BURST_GAP_S to the one before count once
     cpu = []
     neighbours = {"plant": [], "controller": []}  # each off window against the on windows around it
     for run in range(args.ab_runs):
@@ -317,6 +335,9 @@ def ab_runs(args) -> dict:
             misses[side][2] += ab[side]["control_periods"]
             for kind, n in ab[side]["deadline_misses_by_kind"].items():
                 kinds[side][kind] = kinds[side].get(kind, 0) + n
+        run_bursts = miss_bursts(rep["plant"]["deadline_miss_details"], ab["period_s"], ab["settle_s"])
+        for side in ("on", "off"):
+            bursts[side] += run_bursts[side]
         threads = [telemetry_threads(rep[k]) for k in ("plant", "controller")]
         cpu.append(threads)
         print(f"real time {args.realtime_s:g} s, telemetry in alternate {args.ab_window:g} s windows, run {run + 1}: "
@@ -325,7 +346,8 @@ def ab_runs(args) -> dict:
         print(f"  deadline misses with telemetry {a['deadline_misses']} ({a['deadline_misses_in_stalls']} "
               f"in host stalls) of {a['control_periods']} periods, without {b['deadline_misses']} "
               f"({b['deadline_misses_in_stalls']} in host stalls) of {b['control_periods']}; "
-              f"all misses of the run {rep['plant']['deadline_misses']}")
+              f"all misses of the run {rep['plant']['deadline_misses']}; bursts (misses less than "
+              f"{BURST_GAP_S * 1e3:.0f} ms apart count once) {run_bursts['on']} with, {run_bursts['off']} without")
         print(f"  CPU of the whole run: plant loop {threads[0][0]:.2f} s, flusher {threads[0][1]:.2f} s, "
               f"Rerun's threads {threads[0][2]:.2f} s; controller loop {threads[1][0]:.2f} s, flusher "
               f"{threads[1][1]:.2f} s, Rerun's threads {threads[1][2]:.2f} s")
@@ -358,7 +380,10 @@ def ab_runs(args) -> dict:
           f"{on[1]} in host stalls), without {off[0]} of {off[2]} ({100 * off[0] / max(1, off[2]):.3f} %, "
           f"{off[1]} in host stalls)")
     print(f"  deadline misses by kind (see hil.nodes.plant), with telemetry {kinds['on']}, without {kinds['off']}")
-    out.update(miss_kinds_on=kinds["on"], miss_kinds_off=kinds["off"])
+    print(f"  bursts of misses (less than {BURST_GAP_S * 1e3:.0f} ms apart count once): with telemetry "
+          f"{bursts['on']}, without {bursts['off']}")
+    out.update(miss_kinds_on=kinds["on"], miss_kinds_off=kinds["off"], miss_bursts_on=bursts["on"],
+               miss_bursts_off=bursts["off"])
     flusher = _median([t[0][1] + t[1][1] for t in cpu])
     rerun = _median([t[0][2] + t[1][2] for t in cpu])
     loops = _median([t[0][0] + t[1][0] for t in cpu])

@@ -679,9 +679,14 @@ def test_helper_processes_run_in_the_background_of_the_loops(tmp_path):
     normal = HelperProcess([sys.executable, "-c", "import time; time.sleep(30)"], "sleeper",
                            log_path=tmp_path / "normal.log", background=False)
     try:
+        def argv0() -> bytes:
+            return Path(f"/proc/{helper.pid}/cmdline").read_bytes().split(b"\0")[0]
+
         deadline = time.monotonic() + 10
-        while "sleep" not in Path(f"/proc/{helper.pid}/cmdline").read_text() and time.monotonic() < deadline:
-            time.sleep(0.02)  # until chrt has exec'd the command (same pid)
+        # until chrt has set the policy and exec'd the command (same pid; empty while it execs)
+        while argv0() != sys.executable.encode() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert argv0() == sys.executable.encode()
         assert os.sched_getscheduler(helper.pid) == os.SCHED_IDLE
         assert os.sched_getscheduler(normal.pid) == os.SCHED_OTHER
         assert helper.alive()

@@ -36,11 +36,14 @@ def add_subparser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _us(stats: dict | None, key: str) -> str:
-    v = (stats or {}).get(key)
+def _dur(v: float | None) -> str:
     if v is None:
         return "n/a"
     return f"{v * 1e6:.0f} us" if v < 1e-3 else f"{v * 1e3:.2f} ms"
+
+
+def _us(stats: dict | None, key: str) -> str:
+    return _dur((stats or {}).get(key))
 
 
 def format_summary(res: DemoResult, opts: DemoOptions) -> str:
@@ -126,8 +129,8 @@ def miss_reasons(plant: dict) -> str:
         lats = sorted(d["latency_s"] for d in plant.get("deadline_miss_details") or []
                       if d["kind"] == kind and d["latency_s"] is not None)
         if lats and kind != "stall":
-            text += (f" ({'it' if len(lats) == 1 else 'they'} came {_us({'v': lats[0]}, 'v')}"
-                     + (f" to {_us({'v': lats[-1]}, 'v')}" if len(lats) > 1 else "") + " after the sample)")
+            text += (f" ({'it' if len(lats) == 1 else 'they'} came {_dur(lats[0])}"
+                     + (f" to {_dur(lats[-1])}" if len(lats) > 1 else "") + " after the sample)")
         parts.append(text)
     return "; ".join(parts)
 

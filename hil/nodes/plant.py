@@ -49,7 +49,7 @@ from ..errors import NodeFailure
 from ..plant.model import Plant, PlantState
 from ..record import rows_to_columns
 from ..scenario import Scenario
-from ..telemetry.ab import ab_counter
+from ..telemetry.ab import STALL, ab_counter
 from ..telemetry.blueprint import PLANT, PLANT_SIGNALS
 from ..timing import Pacer, TimingStats
 from .pacing import pacer_summary, start_pacer
@@ -61,11 +61,10 @@ LOG = logging.getLogger(__name__)
 # Real time: what a control-boundary step keeps, after its command came, to integrate and to
 # publish the next sample on time (the work takes about 0.1 ms warm).
 INTEGRATE_BUDGET_S = 0.15e-3
-MAX_MISS_TIMES = 10_000
-MAX_MISS_DETAILS = 1_000
+MAX_MISS_DETAILS = 10_000
 
 # Why a control period missed its deadline (``deadline_miss_details``):
-MISS_STALL = "stall"  # the host stalled through the step: no sample went out
+MISS_STALL = STALL  # the host stalled through the step: no sample went out
 MISS_LATE = "late"  # the command for the sample came, after the deadline
 MISS_OLDER = "older"  # a command came, but computed from an older sample
 MISS_NONE = "none"  # no command for the sample by the time the plant went on
@@ -120,7 +119,6 @@ class PlantNode:
         self.sent_at = [0.0] * 16  # send time of the sensor frame with each alive counter
         self.sent_step = [-1] * 16
         self.deadline_misses = 0
-        self.miss_times: list[float] = []  # sim time of each miss (the first MAX_MISS_TIMES): when they came
         # [sim time, kind, latency of the missed sample's command (None: never came)], the first MAX_MISS_DETAILS
         self.miss_details: list[list] = []
         self._missed = (-1, None)  # alive counter of the newest sample that missed, and its detail
@@ -270,8 +268,6 @@ class PlantNode:
         t = step * self.h
         self.deadline_misses += 1
         self.misses_in_stalls += kind == MISS_STALL
-        if len(self.miss_times) < MAX_MISS_TIMES:
-            self.miss_times.append(t)
         if self.ab is not None:
             self.ab.missed(t, kind)
         if len(self.miss_details) < MAX_MISS_DETAILS:
@@ -493,7 +489,7 @@ class PlantNode:
             "deadline_misses": self.deadline_misses,
             "command_wait_s": self.command_wait_s,
             "deadline_misses_in_stalls": self.misses_in_stalls,
-            "deadline_miss_times_s": self.miss_times,
+            "deadline_miss_times_s": [t for t, _, _ in self.miss_details],
             "deadline_miss_details": [{"t_s": t, "kind": kind, "latency_s": lat} for t, kind, lat in self.miss_details],
             "deadline_misses_by_kind": self._misses_by_kind(),
             "control_periods": (self.steps_done + self.ratio - 1) // self.ratio,

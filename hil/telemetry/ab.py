@@ -24,6 +24,7 @@ from ..timing import TimingStats
 # How long after a switch the flusher may still be sending the window before: its period plus
 # the time one flush takes (tens of ms).
 SETTLE_MARGIN_S = 0.25
+STALL = "stall"  # the kind of miss a host stall makes (hil.nodes.plant.MISS_STALL)
 
 
 class ABWindows:
@@ -49,31 +50,33 @@ class ABWindows:
         """Whether telemetry logs at this sim time."""
         return not (sim_time_ns // self.period_ns) & 1
 
+    def counted_window(self, sim_time_ns: int) -> int | None:
+        """The index of the window this sim time is counted in (even: on), None while settling."""
+        k, r = divmod(sim_time_ns, self.period_ns)
+        return None if r < self.settle_ns else k
+
     def phase(self, sim_time_ns: int) -> bool | None:
         """True in a counted part of an on window, False of an off window, None while settling."""
-        k, r = divmod(sim_time_ns, self.period_ns)
-        if r < self.settle_ns:
-            return None
-        return not k & 1
+        k = self.counted_window(sim_time_ns)
+        return None if k is None else not k & 1
 
     def describe(self) -> dict:
         return {"period_s": self.period_s, "settle_s": self.settle_s}
 
 
 class _Side:
-    __slots__ = ("work", "steps", "periods", "misses", "misses_in_stalls", "misses_by_kind")
+    __slots__ = ("work", "steps", "periods", "misses", "misses_by_kind")
 
     def __init__(self) -> None:
         self.work = TimingStats()
         self.steps = 0  # steps whose work was counted
         self.periods = 0  # control periods (boundaries) counted
         self.misses = 0
-        self.misses_in_stalls = 0
         self.misses_by_kind: dict[str, int] = {}
 
     def summary(self) -> dict:
         return {"work_s": self.work.summary(), "steps": self.steps, "control_periods": self.periods,
-                "deadline_misses": self.misses, "deadline_misses_in_stalls": self.misses_in_stalls,
+                "deadline_misses": self.misses, "deadline_misses_in_stalls": self.misses_by_kind.get(STALL, 0),
                 "deadline_misses_by_kind": dict(self.misses_by_kind)}
 
 
@@ -103,9 +106,8 @@ class ABCounter:
 
     def worked(self, sim_time_s: float, work_s: float) -> None:
         """The busy time of the loop step at this sim time."""
-        w = self.windows
-        k, r = divmod(int(round(sim_time_s * 1e9)), w.period_ns)
-        if r < w.settle_ns:
+        k = self.windows.counted_window(int(round(sim_time_s * 1e9)))
+        if k is None:
             return
         side = self._sides[not k & 1]
         side.steps += 1
@@ -117,13 +119,12 @@ class ABCounter:
             acc[0] += work_s
             acc[1] += 1
 
-    def missed(self, sim_time_s: float, kind: str = "none") -> None:
-        """The control period at this sim time missed its deadline; ``kind`` says why (``stall``: a
-        host stall, see :mod:`hil.nodes.plant`)."""
+    def missed(self, sim_time_s: float, kind: str) -> None:
+        """The control period at this sim time missed its deadline; ``kind`` says why (see
+        :mod:`hil.nodes.plant`; ``stall``, a host stall, is also counted apart)."""
         side = self._side(sim_time_s)
         if side is not None:
             side.misses += 1
-            side.misses_in_stalls += kind == "stall"
             side.misses_by_kind[kind] = side.misses_by_kind.get(kind, 0) + 1
 
     def summary(self) -> dict:

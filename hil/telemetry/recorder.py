@@ -962,7 +962,7 @@ class TelemetrySession:
             args += ["--rerun", spec.to_arg()]
         args += ["--rerun-recording-id", self.recording_id, "--rerun-app-id", self.app_id,
                  "--rerun-no-blueprint"]
-        if self.ab_period_s is not None and self._child_specs[0].kind != "off":
+        if self.ab_period_s is not None:  # never with "off": refused in __init__
             args += ["--rerun-ab", repr(self.ab_period_s)]
         return args
 

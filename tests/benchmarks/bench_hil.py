@@ -40,7 +40,7 @@ from hil.bus.config import parse_bus_spec  # noqa: E402
 from hil.demo import DemoOptions, run_demo  # noqa: E402
 from hil.scenario import load_scenario  # noqa: E402
 from hil.telemetry import TelemetrySession  # noqa: E402
-from hil.telemetry.ab import neighbour_ratios  # noqa: E402
+from hil.telemetry.ab import ABWindows, neighbour_ratios  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -294,12 +294,13 @@ BURST_GAP_S = 0.05
 
 def miss_bursts(details: list[dict], period_s: float, settle_s: float) -> dict[str, int]:
     """Bursts of deadline misses in the counted parts of on and off windows (``--rerun-ab``)."""
+    windows = ABWindows(period_s, settle_s)
     out = {"on": 0, "off": 0}
     last = None
     for d in sorted(details, key=lambda d: d["t_s"]):
-        k, r = divmod(d["t_s"], period_s)
-        if r >= settle_s and (last is None or d["t_s"] - last > BURST_GAP_S):
-            out["off" if int(k) % 2 else "on"] += 1
+        on = windows.phase(int(round(d["t_s"] * 1e9)))
+        if on is not None and (last is None or d["t_s"] - last > BURST_GAP_S):
+            out["on" if on else "off"] += 1
         last = d["t_s"]
     return out
 

@@ -1,10 +1,12 @@
 """``hil demo``: plant and controller as two OS processes on a fresh channel of one bus.
 
-The parent starts both nodes (``python -m hil plant|controller``), waits until each has opened the
-bus, then gives both the same start time (``epoch``) on stdin, so their loops run on one time grid.
-It waits for them, stops them cleanly (SIGTERM, then SIGKILL) on failure, timeout or Ctrl-C, and
-merges their reports and records into one summary and one run record. Optionally it records every
-frame on the bus with python-can's writers (``--can-log``).
+The parent starts both nodes (``python -m hil plant|controller``) and waits until each has opened
+the bus. Then it tells the controller to start on its own clock, at whatever phase that gives, and
+the plant when to start (sim time 0, a moment later): the nodes share no time grid, as a plant and
+real firmware would not. It waits for them, stops them cleanly (SIGTERM, then SIGKILL) on failure,
+timeout or Ctrl-C, and joins their records into one run record by the sample each command was
+computed from (:mod:`hil.join`). Optionally it records every frame on the bus with python-can's
+writers (``--can-log``).
 
 Children also watch their parent: if the parent dies they stop themselves, so no orphan survives.
 """
@@ -30,14 +32,16 @@ import numpy as np
 
 from .bus.config import BusConfig, open_bus, with_fresh_port
 from .errors import BusConfigError, HilError
-from .record import COLUMN_NAMES, RunRecord
+from .join import join_records, plant_tracking_rms, reference_offset
+from .nodes.runner import NOW
+from .record import RunRecord
 from .scenario import Scenario
 
 LOG = logging.getLogger(__name__)
 
 NODES = ("controller", "plant")  # start order: the listener first
 READY_TIMEOUT_S = 60.0
-START_DELAY_S = 0.2  # between the start signal and step 0: time for both to read it
+START_DELAY_S = 0.2  # between the start signal and the plant's sim time 0: time for both to read it
 STOP_GRACE_S = 5.0
 
 
@@ -70,6 +74,7 @@ class DemoResult:
     can_log_frames: int = 0
     failures: list[str] = field(default_factory=list)
     interrupted: bool = False
+    plant_tracking_rms_m: float | None = None  # the plant's own record at every step, over the record's span
 
     @property
     def ok(self) -> bool:
@@ -171,34 +176,24 @@ def _forward(kind: str, stream) -> None:
         print(f"{kind}: {line.rstrip()}", file=sys.stderr)
 
 
-def merge_records(run_dir: Path, label: str) -> RunRecord | None:
-    """The run record (the columns of ``hil simulate``) from both nodes' records.
-
-    Control step k of the controller pairs with plant step k * ratio, the step its sensor sample
-    was taken at: x, x', x'', P_s, P_L and the true d(u) are the plant's, x_d, u, u_hat, d_hat and
-    e the controller's.
-    """
+def merge_records(run_dir: Path, reports: dict[str, dict], scenario: Scenario,
+                  label: str) -> tuple[RunRecord | None, float | None]:
+    """The run record (the columns of ``hil simulate``) from both nodes' records, joined by the
+    sample each command was computed from (see :mod:`hil.join`), and the RMS tracking error of
+    the plant's own record at every plant step over the same span."""
     try:
         c = dict(np.load(run_dir / "controller.npz"))
         p = dict(np.load(run_dir / "plant.npz"))
     except (OSError, ValueError):
-        return None
-    if len(c["t"]) == 0 or len(p["t"]) == 0:
-        return None
-    h = p["t"][1] - p["t"][0] if len(p["t"]) > 1 else 1.0
-    T = c["t"][1] - c["t"][0] if len(c["t"]) > 1 else h
-    ratio = max(1, int(round(T / h)))
-    k = np.arange(len(c["t"]))
-    j = k * ratio
-    n = int(np.searchsorted(j, len(p["t"])))
-    k, j = k[:n], j[:n]
-    cols = {
-        "t": c["t"][k], "x": p["x"][j], "x_d": c["x_d"][k], "u": c["u"][k], "d_hat": c["d_hat"][k],
-        "d": p["d"][j], "u_hat": c["u_hat"][k], "e": c["e"][k], "x_dot": p["x_dot"][j],
-        "x_ddot": p["x_ddot"][j], "p_s": p["p_s"][j], "p_l": p["p_l"][j],
-    }
-    assert tuple(cols) == COLUMN_NAMES
-    return RunRecord(cols, label=label)
+        return None, None
+    if len(c["t"]) == 0 or len(p["t"]) == 0 or set(reports) != {"plant", "controller"}:
+        return None, None
+    offset = reference_offset(reports["plant"], reports["controller"])
+    record = join_records(p, c, offset, scenario.trajectory(), label)
+    if not len(record):
+        return record, None
+    span = (record["t"][0], record["t"][-1] + scenario.control_dt)
+    return record, plant_tracking_rms(p, offset, scenario.trajectory(), *span)
 
 
 def run_demo(opts: DemoOptions) -> DemoResult:
@@ -238,10 +233,10 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         if failed is not None:
             failures.append(f"{failed}: did not start (see its messages above)")
         else:
-            epoch = time.perf_counter() + START_DELAY_S
-            for p in procs.values():
-                p.stdin.write(f"{epoch!r}\n")
-                p.stdin.flush()
+            start = {"controller": NOW, "plant": repr(time.perf_counter() + START_DELAY_S)}
+            for kind in NODES:
+                procs[kind].stdin.write(f"{start[kind]}\n")
+                procs[kind].stdin.flush()
             budget = opts.duration_s * (4.0 if opts.lockstep else 1.0) + 30.0
             deadline = time.monotonic() + budget
             while any(p.poll() is None for p in procs.values()):
@@ -271,10 +266,10 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             err = reports[kind].get("error") or f"exit status {status[kind]}"
             failures.append(f"{kind}: {err}")
     label = opts.scenario.name + (" (lockstep)" if opts.lockstep else " (real time)")
-    record = merge_records(run_dir, label)
+    record, plant_rms = merge_records(run_dir, reports, opts.scenario, label)
     if own_dir:
         for f in run_dir.iterdir():
             f.unlink()
         run_dir.rmdir()
     return DemoResult(reports, status, record, bus, wall, opts.can_log, logger.frames if logger else 0,
-                      list(dict.fromkeys(failures)), interrupted)
+                      list(dict.fromkeys(failures)), interrupted, plant_rms)

@@ -39,6 +39,19 @@ def rows_to_columns(rows: Iterable[tuple[float, ...]], names: tuple[str, ...]) -
     return {name: data[:, i].copy() for i, name in enumerate(names)}
 
 
+def write_columns_csv(path: str | Path, columns: dict[str, np.ndarray]) -> Path:
+    """Columns of floats as a CSV file with a header line."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        data = np.column_stack([np.asarray(c, dtype=float) for c in columns.values()]) if columns else np.zeros((0, 0))
+        np.savetxt(path, data.reshape(-1, len(columns)), fmt="%.9g", delimiter=",", header=",".join(columns),
+                   comments="")
+    except OSError as exc:
+        raise HilError(f"cannot write {path}: {exc.strerror or exc}") from None
+    return path
+
+
 @dataclass
 class RunRecord:
     columns: dict[str, np.ndarray]
@@ -55,14 +68,7 @@ class RunRecord:
         return cls(rows_to_columns(rows, COLUMN_NAMES), label)
 
     def write_csv(self, path: str | Path) -> Path:
-        path = Path(path)
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            data = np.column_stack([self.columns[n] for n in COLUMN_NAMES])
-            np.savetxt(path, data, fmt="%.9g", delimiter=",", header=",".join(COLUMN_NAMES), comments="")
-        except OSError as exc:
-            raise HilError(f"cannot write {path}: {exc.strerror or exc}") from None
-        return path
+        return write_columns_csv(path, {n: self.columns[n] for n in COLUMN_NAMES})
 
     @classmethod
     def read_csv(cls, path: str | Path) -> RunRecord:

@@ -125,8 +125,10 @@ class Node:
                 if line.strip() == "ready":
                     return
 
-    def start(self, epoch: float) -> None:
-        self.proc.stdin.write(f"{epoch!r}\n")
+    def start(self, at: float | None) -> None:
+        """Start the node's loop at clock time ``at`` (the plant's sim time 0, the timer's first
+        tick), or when it has read the line (None)."""
+        self.proc.stdin.write("now\n" if at is None else f"{at!r}\n")
         self.proc.stdin.flush()
 
     def wait(self, timeout: float) -> int:
@@ -149,15 +151,17 @@ class Node:
 
 
 def start_pair(port: int, duration: float, out_dir: Path, plant_args=(), controller_args=(),
-               delay_s: float = 0.3) -> tuple[Node, Node, float]:
-    """Controller and plant on ``port``, both told the same start time; returns (controller, plant, epoch)."""
+               delay_s: float = 0.3, controller_at: float | None = None) -> tuple[Node, Node, float]:
+    """Controller and plant on ``port``; the controller starts at once on its own clock (or at
+    ``controller_at`` after the plant's start), the plant ``delay_s`` later. Returns (controller,
+    plant, the plant's start time: its sim time 0)."""
     ctrl = Node("controller", port, duration, out_dir, controller_args)
     plant = Node("plant", port, duration, out_dir, plant_args)
     try:
         ctrl.wait_ready()
         plant.wait_ready()
         epoch = time.perf_counter() + delay_s
-        ctrl.start(epoch)
+        ctrl.start(None if controller_at is None else epoch + controller_at)
         plant.start(epoch)
     except BaseException:
         ctrl.kill()

@@ -141,7 +141,7 @@ def _realtime_run(tmp_path, lockstep_reference):
           f"(ratio {rms_rt / rms_ls:.3f}); deadline misses {p['deadline_misses']} of {p['control_periods']} "
           f"({p['deadline_misses_in_stalls']} in stalls); latency p50 {lat['p50'] * 1e6:.0f} us, "
           f"p99 {lat['p99'] * 1e6:.0f} us, max {lat['max'] * 1e3:.2f} ms; watchdog trips {len(p['watchdog_trips'])}, "
-          f"controller late samples {c['late_samples']}, stale events {c['stale_sensor_events']}")
+          f"controller stale periods {c['stale_periods']}, stale events {c['stale_sensor_events']}")
     for kind, rep in reports.items():
         codec = rep["bus"]["codec"]
         assert {r: codec[r] for r in REJECT_REASONS if codec[r]} == {}, (kind, codec)
@@ -316,7 +316,7 @@ def _injection_run(tmp_path, lockstep_reference):
     rms_inj = rms_error(read_csv(csv), 5.0, duration)
     rms_ref = rms_error(lockstep_reference, 5.0, duration)
     print(f"RMS 5..{duration:g} s: with injection {rms_inj * 1e3:.3f} mm, lockstep reference {rms_ref * 1e3:.3f} mm; "
-          f"plant deadline misses {p['deadline_misses']}, controller late samples {c['late_samples']}")
+          f"plant deadline misses {p['deadline_misses']}, controller stale periods {c['stale_periods']}")
     # No watchdog trip and no fail-safe, except where the other node alone went silent on the bus
     # (see BusPauses): injected frames never cost a node its accepted frames.
     pauses = BusPauses(capture)

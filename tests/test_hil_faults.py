@@ -65,22 +65,23 @@ def test_controller_killed_plant_watchdog_closes_valve(tmp_path):
     print(pauses.describe())
     assert all(pauses.controller_hiccup(t["t"]) for t in earlier), (earlier, pauses.describe())
     assert rep["watchdog_recoveries"] == len(earlier)
-    assert trip["since_last_command_sim_ms"] <= 10.0 + 1e-9, trip
     assert KILL_AT_S - 0.5 < trip["t"] < KILL_AT_S + 0.5, trip
     states = [s for _, s in rep["state_changes"]]
     assert states[-1] == "Stopped" and states[-2] == "FailSafe", rep["state_changes"]
 
     rec = plant.record()
-    t, u, fresh = rec["t"], rec["u"], rec["fresh_command"]
+    t, u = rec["t"], rec["u"]
     assert len(t) == rep["steps"]
-    last = int(np.flatnonzero(fresh > 0)[-1])
-    t_last = t[last]
-    after = t >= t_last + 10e-3 - 1e-9
-    print(f"last fresh command at t = {t_last:.4f} s, trip at t = {trip['t']:.4f} s, "
+    t_last = rec["command_t"][-1]  # when the last command took effect
+    # the valve closes 4 control periods (10 ms) after it, at that instant inside the plant step
+    assert trip["t"] == pytest.approx(t_last + 10e-3, abs=1e-9), (t_last, trip)
+    assert trip["since_last_command_ms"] == pytest.approx(10.0, abs=1e-6)
+    assert dict(rep["state_changes"])[trip["t"]] == "FailSafe"
+    after = t + PLANT_DT > trip["t"]  # the steps that end after the trip: u is the voltage at a step's end
+    print(f"last command at t = {t_last:.5f} s, trip at t = {trip['t']:.5f} s, "
           f"{after.sum()} steps with the valve closed")
     assert after.sum() > 0.25 * len(t)  # the plant ran on for most of the remaining time
     assert np.all(u[after] == 0.0), u[after][u[after] != 0.0][:10]
-    assert trip["t"] <= t_last + 10e-3 + 1e-9
     # before the kill the valve was driven
     assert np.any(u[t < t_last] != 0.0)
 
@@ -98,7 +99,8 @@ def test_plant_killed_controller_goes_failsafe(tmp_path):
     rep = ctrl.report()
     print("controller report:", {k: v for k, v in rep.items() if k != "bus"})
     assert rep["exit_status"] == 0 and rep["error"] is None
-    assert rep["steps"] == round(DURATION_S / CONTROL_DT), "the controller did not run to its end"
+    # every period of its run, those skipped in host stalls aside (its reference starts with its first sample)
+    assert rep["steps"] + rep["skipped_periods"] == round(DURATION_S / CONTROL_DT), "it did not run to its end"
     changes = rep["state_changes"]
     states = [s for _, s in changes]
     assert states[-1] == "Stopped" and states[-2] == "FailSafe", changes

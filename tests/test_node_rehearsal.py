@@ -45,10 +45,10 @@ def test_controller_rehearsal_takes_frames_in_and_sends_nothing(buses):
         node.app.update(k * node.T)
     before = (node.app.control_state, node.app.state, node.app._counter, node.port.codec.stats.tx_sent)
 
-    rehearse = node._rehearsal()
+    rehearse = node._rehearsal(drain=True)
     rehearse()
     assert node.port.received == {"PlantSensors": 1}
-    assert node._last_sensors["Position"] == pytest.approx(0.012, abs=1e-5)
+    assert node._newest[0]["Position"] == pytest.approx(0.012, abs=1e-5)
     sample_state = (node.app._sample, node.app._counter)
     for _ in range(200):
         rehearse()
@@ -64,7 +64,6 @@ def test_plant_rehearsal_takes_commands_in_and_leaves_the_physics_alone(buses):
     scenario = load_scenario("paper-constant")
     node = PlantNode(PlantNodeConfig(scenario=scenario, duration_s=1.0), BusPort(node_bus, Codec("Plant")),
                      NullTelemetry())
-    node.u_applied = 2.0
     node.plant.advance(2.0, 40)
     state = (node.plant.state, node.plant.steps, node.plant.u, node.plant.d_applied)
     controller = Codec("Controller")
@@ -73,7 +72,7 @@ def test_plant_rehearsal_takes_commands_in_and_leaves_the_physics_alone(buses):
     rehearse = node._rehearsal()
     for _ in range(200):
         rehearse()
-    assert node.u_command == pytest.approx(1.5, abs=1e-3)
+    assert node.valve.pending == 1 and node.commands[0][1] == pytest.approx(1.5, abs=1e-3)
     assert node.port.received == {"ValveCommand": 1}
     assert peer_bus.recv(0.0) is None, "a rehearsal sent a frame"
     assert sum(node.port.sent.values()) == 0 and node.port.codec.stats.tx_sent == 0

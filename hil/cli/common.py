@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..argtypes import at_least_one, positive_float  # noqa: F401 - the subcommands import them from here
+from ..argtypes import at_least_one, milliseconds, positive_float  # noqa: F401 - the subcommands import them from here
 from ..scenario import shipped_scenarios
 
 

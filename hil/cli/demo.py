@@ -12,6 +12,8 @@ from ..metrics import compute_metrics, format_table
 from ..scenario import load_scenario
 from ..telemetry import TelemetrySession, add_telemetry_arguments, check_ab_mode
 from .common import add_scenario_argument
+from .controller import add_trigger_arguments
+from .plant import add_timing_arguments, plant_timing_config
 
 
 def add_subparser(subparsers) -> None:
@@ -22,7 +24,10 @@ def add_subparser(subparsers) -> None:
     add_scenario_argument(p)
     add_bus_arguments(p)
     p.add_argument("--lockstep", action="store_true",
-                   help="the plant waits for each command before integrating: deterministic, as fast as the bus allows")
+                   help="the plant sends a sample per control period and waits for its command before integrating "
+                        "on: deterministic, as fast as the bus allows")
+    add_trigger_arguments(p)
+    add_timing_arguments(p)
     p.add_argument("--no-compensation", action="store_true", help="run the firmware without the fuzzy compensation")
     p.add_argument("--export", type=Path, metavar="RUN.csv", help="write the same CSV columns as hil simulate")
     p.add_argument("--can-log", type=Path, metavar="PATH",
@@ -48,7 +53,10 @@ def _us(stats: dict | None, key: str) -> str:
 
 def format_summary(res: DemoResult, opts: DemoOptions) -> str:
     out = []
+    c = res.reports.get("controller")
     mode = "lockstep" if opts.lockstep else "real time"
+    if c is not None and not opts.lockstep:
+        mode += f", {c['trigger']}-triggered controller"
     out.append(f"hil demo: {opts.scenario.name}, {opts.duration_s:g} s, {mode}, bus {res.bus.describe()}")
     if res.record is not None and len(res.record):
         r = res.record
@@ -56,8 +64,11 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
         err = err[~(err != err)]
         if err.size:
             rms = math.sqrt(float((err * err).mean()))
-            out.append(f"tracking error: RMS {rms * 1e3:.3f} mm, max {abs(err).max() * 1e3:.3f} mm over "
-                       f"{len(r)} control steps")
+            line = (f"tracking error: RMS {rms * 1e3:.3f} mm, max {abs(err).max() * 1e3:.3f} mm over {len(r)} "
+                    "control periods, each joined with the plant's sample it used")
+            if res.plant_tracking_rms_m is not None:
+                line += f"; the plant's own record at every step: RMS {res.plant_tracking_rms_m * 1e3:.3f} mm"
+            out.append(line)
     rows = [("node", "state", "sent", "received", "rejected", "unknown id", "own echoes", "exit")]
     for kind in ("plant", "controller"):
         rep = res.reports.get(kind)
@@ -80,32 +91,14 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
             out.append(f"  {kind} codec counters: " + ", ".join(f"{k} {v}" for k, v in reasons.items()))
     p = res.reports.get("plant")
     if p is not None:
-        periods = max(1, p["control_periods"])
-        wait = p.get("command_wait_s")
-        out.append(f"deadline misses: {p['deadline_misses']} of {periods} control periods "
-                   f"({100 * p['deadline_misses'] / periods:.3f} %"
-                   + (f", command later than {wait * 1e3:.2f} ms after its sample" if wait and p["mode"] == "realtime"
-                      else "") + "), "
-                   f"{p['deadline_misses_in_stalls']} during host stalls; "
-                   f"late commands applied {p['late_commands']}; "
-                   f"on time but taken in late by a held-up plant {p['late_pickups']}; "
-                   f"late samples withheld {p['withheld_samples']}")
-        why = miss_reasons(p)
-        if why:
-            out.append(f"  why: {why}")
-        lat = p["latency_s"]
-        out.append(f"sensor-to-command latency: p50 {_us(lat, 'p50')}, p99 {_us(lat, 'p99')}, max {_us(lat, 'max')}")
-        if p.get("jitter_s"):
-            out.append(f"plant period jitter: p50 {_us(p['jitter_s'], 'p50')}, p99 {_us(p['jitter_s'], 'p99')}, "
-                       f"max {_us(p['jitter_s'], 'max')}")
-        for trip in p["watchdog_trips"]:
-            out.append(f"plant watchdog: valve driven to 0 V at t = {trip['t']:.3f} s, "
-                       f"{trip['since_last_command_wall_ms']:.1f} ms after the last command")
-    c = res.reports.get("controller")
-    if c is not None:
-        extra = f", period jitter p99 {_us(c['jitter_s'], 'p99')}" if c.get("jitter_s") else ""
-        out.append(f"controller: loop overruns {c['loop_overruns']}, late samples {c['late_samples']}, "
-                   f"stale-sensor fail-safe events {c['stale_sensor_events']}{extra}")
+        out += plant_lines(p)
+    if c is not None and c["mode"] == "realtime":
+        age = c.get("sample_age_s") or {}
+        out.append(f"controller ({c['trigger']}): sample age at use p50 {_us(age, 'p50')}, p99 {_us(age, 'p99')}, "
+                   f"max {_us(age, 'max')} (part of the latency); stale periods {c['stale_periods']}, "
+                   f"periods skipped in host stalls {c['skipped_periods']}, overruns {c['loop_overruns']}, "
+                   f"stale-sensor fail-safe events {c['stale_sensor_events']}"
+                   + (f", period jitter p99 {_us(c['jitter_s'], 'p99')}" if c.get("jitter_s") else ""))
     ab = format_ab(res.reports)
     if ab:
         out.append(ab)
@@ -115,24 +108,31 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
     return "\n".join(out)
 
 
-def miss_reasons(plant: dict) -> str:
-    """The plant's deadline misses by kind, with how late the missed commands came."""
-    kinds = {k: v for k, v in (plant.get("deadline_misses_by_kind") or {}).items() if v}
-    if not kinds:
-        return ""
-    words = {"stall": "the host stalled through the step", "late": "the command came after the deadline",
-             "older": "the command answered an older sample", "none": "no command for the sample",
-             "unknown": "not recorded"}
-    parts = []
-    for kind, n in kinds.items():
-        text = f"{n} {words.get(kind, kind)}"
-        lats = sorted(d["latency_s"] for d in plant.get("deadline_miss_details") or []
-                      if d["kind"] == kind and d["latency_s"] is not None)
-        if lats and kind != "stall":
-            text += (f" ({'it' if len(lats) == 1 else 'they'} came {_dur(lats[0])}"
-                     + (f" to {_dur(lats[-1])}" if len(lats) > 1 else "") + " after the sample)")
-        parts.append(text)
-    return "; ".join(parts)
+def plant_lines(p: dict) -> list[str]:
+    """The plant's timing figures: deadline misses, latency, command intervals, watchdog."""
+    out = []
+    periods = max(1, p["control_periods"])
+    out.append(f"deadline misses: {p['deadline_misses']} of {p['control_periods']} control periods "
+               f"({100 * p['deadline_misses'] / periods:.3f} %), {p['deadline_misses_in_stalls']} during host stalls "
+               f"of the plant; a miss is {p['deadline_definition']}")
+    lat = p["latency_s"]
+    model = p.get("latency_model_s")
+    out.append("sensor-to-command latency" + (f" (lockstep model {_dur(model)})" if model is not None else
+                                               " (the sample's instant to the command's receive timestamp)")
+               + f": p50 {_us(lat, 'p50')}, p99 {_us(lat, 'p99')}, max {_us(lat, 'max')}; "
+               f"{p['commands_over_budget']} of {p['commands']} commands over the {_dur(p['latency_budget_s'])} budget"
+               + (f", {p['commands_unmatched']} answering no recent sample" if p["commands_unmatched"] else ""))
+    if p["mode"] == "realtime":
+        iv, jit = p["command_interval_s"], p["command_interval_jitter_s"]
+        out.append(f"command interval at the plant: p50 {_us(iv, 'p50')}, p99 {_us(iv, 'p99')}, max {_us(iv, 'max')}; "
+                   f"jitter p50 {_us(jit, 'p50')}, p99 {_us(jit, 'p99')}")
+    if p.get("jitter_s"):
+        out.append(f"plant period jitter: p50 {_us(p['jitter_s'], 'p50')}, p99 {_us(p['jitter_s'], 'p99')}, "
+                   f"max {_us(p['jitter_s'], 'max')}; steps skipped in host stalls {p['skipped_steps']}")
+    for trip in p["watchdog_trips"]:
+        out.append(f"plant watchdog: valve driven to 0 V at t = {trip['t']:.4f} s, "
+                   f"{trip['since_last_command_ms']:.1f} ms after the last command")
+    return out
 
 
 def format_ab(reports: dict) -> str | None:
@@ -184,12 +184,20 @@ def run(args) -> int:
     bus = bus_config_from_args(args)
     duration = args.duration or scenario.spec.run.duration_s
     check_ab_mode(args)
+    plant_timing_config(args)  # a refused combination fails before anything starts
+    plant_args = ["--latency", repr(args.latency * 1e3), "--miss-tolerance", repr(args.miss_tolerance * 1e3)]
+    if args.latency_budget is not None:
+        plant_args += ["--latency-budget", repr(args.latency_budget * 1e3)]
+    controller_args = ["--trigger", args.trigger]
+    if args.max_sample_age is not None:
+        controller_args += ["--max-sample-age", repr(args.max_sample_age * 1e3)]
     with TelemetrySession.for_parent(args.rerun, ab_period_s=args.rerun_ab) as session:
         opts = DemoOptions(scenario=scenario, scenario_ref=args.scenario, duration_s=duration, bus=bus,
                            allow_network=args.allow_network, lockstep=args.lockstep,
                            compensation=not args.no_compensation, realtime_priority=args.realtime_priority,
                            can_log=args.can_log, telemetry_args=session.child_args(),
-                           run_dir=args.report_dir)
+                           run_dir=args.report_dir, extra_plant_args=plant_args,
+                           extra_controller_args=controller_args)
         res = run_demo(opts)
         _print_results(res, opts, args, scenario, duration)
         if not res.interrupted:

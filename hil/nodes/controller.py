@@ -1,14 +1,20 @@
 """The controller firmware node: the firmware application behind a CAN interface.
 
-Real time (the default): a 400 Hz loop on the wall clock. Each period it takes the newest valid
-sensor sample; a sample counts as this period's when it arrived at most ``sample_max_age_s`` before
-the period began, otherwise the node waits up to ``sample_window_s`` for one (the plant publishes at
-twice the control rate, on a grid shared through ``epoch``, so this picks the sample taken at the
-start of the period, and the plant gets its command within the same plant step). Arrival is the
-frame's receive timestamp (:meth:`BusPort.arrival`). Then
-:meth:`FirmwareApp.update` decides the command, which is sent at once. If no valid sample comes for
-``stale_after_periods`` periods the firmware outputs its fail-safe voltage and reports a stale-sensor
-fault (see :mod:`firmware_sim.app`).
+It knows no epoch and nothing of the plant's grid, only the frames it receives and its own clock.
+Two timing models, as real firmware has them (``trigger``):
+
+- ``sample`` (the default): synchronised to the bus. The law runs when every second sensor frame
+  arrives (the DBC's control period over its sensor cycle), on the frame's receive timestamp; the
+  node sleeps until shortly before the next one is due and takes it the moment it comes. If no
+  frame triggers a period within ``max_sample_age_s`` after it was due, the period runs with the
+  held sample (a stale period).
+- ``timer``: a 400 Hz timer of its own, at whatever phase it started. Each period takes the
+  newest valid sample if it arrived at most ``max_sample_age_s`` before the period began (default
+  just over one sensor cycle), else it holds the last one and counts a stale period.
+
+Either way the reference trajectory starts (t = 0) when the firmware enters Running, with its
+first valid sample, and ``stale_after_periods`` stale periods in a row put out the fail-safe
+voltage (see :mod:`firmware_sim.app`). Before Running no command is sent.
 
 Lockstep: one control step per sensor frame received, as fast as they come; the reference time is
 the step index times the control period, so the run is deterministic.
@@ -18,27 +24,36 @@ from __future__ import annotations
 
 import copy
 import logging
+import math
+import os
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from firmware_sim.app import BOOTING, FAILSAFE, STOPPED, FirmwareApp, FirmwareConfig
+from firmware_sim.app import BOOTING, FAILSAFE, FirmwareApp, FirmwareConfig
 
 from ..bus.codec import Codec
 from ..errors import NodeFailure
-from ..record import rows_to_columns
+from ..record import rows_to_columns, write_columns_csv
 from ..scenario import Scenario
-from ..telemetry.ab import ab_counter
 from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS
-from ..timing import Pacer, TimingStats
-from .pacing import pacer_summary, start_pacer
-from .port import BusPort, CycleTimer, RateMeter
+from ..timing import TimingStats
+from .base import NodeBase
+from .port import EMPTY, BusPort
 
 LOG = logging.getLogger(__name__)
 
-
-RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "x_d", "u", "u_hat", "d_hat", "e", "sensor_counter", "fresh")
+TRIGGERS = ("sample", "timer")
+# ``sample_arrival``: the receive timestamp of the sample used, on this node's clock;
+# ``sample_taken``: when this node took it in; ``sample_age``: from its arrival to the law's run.
+RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "x_d", "u", "u_hat", "d_hat", "e", "sensor_counter", "fresh",
+                  "sample_arrival", "sample_taken", "sample_age")
+# ``hil controller --export``: the firmware's own view, one row per control period.
+EXPORT_COLUMNS = ("t", "x", "x_d", "u", "u_hat", "d_hat", "e")
+SAMPLE_MARGIN_S = 0.25e-3  # the default sample-age bound is one sensor cycle plus this
+TIMER_SPIN_S = 0.6e-3
+SAMPLE_SPIN_S = 0.3e-3
 
 
 @dataclass(frozen=True)
@@ -46,119 +61,107 @@ class ControllerNodeConfig:
     scenario: Scenario
     duration_s: float
     lockstep: bool = False
-    epoch: float | None = None  # perf_counter time of control step 0; None: start now
+    trigger: str = "sample"  # "sample" (every second sensor frame) or "timer" (an own 400 Hz timer)
+    start_at: float | None = None  # timer: clock time of its first tick; None: shortly after the loop starts
+    max_sample_age_s: float | None = None  # None: one sensor cycle (DBC) plus SAMPLE_MARGIN_S
     compensation: bool | None = None  # None: as the scenario says
     stale_after_periods: int = 4
     failsafe_voltage_v: float = 0.0
-    # On a shared grid (``epoch``) the period's sample is sent at or after the period starts, so a
-    # sample counts as the period's only if it arrived after that; the margin covers reading the
-    # timestamp against this node's clock. (The plant withholds the sample of a step more than
-    # half a step late, so the previous step's cannot come near the period start.) Without a
-    # shared grid (the plant's phase unknown) the newest sample counts if it is at most half a
-    # sensor cycle (the DBC's) plus the margin old; otherwise the node waits for the next one,
-    # which comes within the window: the command then follows a sample closely.
-    sample_max_age_s: float = 0.1e-3
-    # How long into the period the node waits for the period's sample before it runs with the
-    # older one. A plant step that the host held up sends its sample late, and its deadline
-    # moves with it: waiting most of the period (up to 80 % of it) lets the command still make
-    # that deadline. A lost sample costs a command from the older one, late in the period.
-    sample_window_s: float = 2.0e-3
-    # Wake this long before the period starts, to take in the frames already queued (own echoes,
-    # status frames, the previous sample) before the period's sample arrives: then that sample is
-    # handled the moment it comes, and the command goes straight out.
-    drain_lead_s: float = 0.0
     reply_timeout_s: float = 2.0  # lockstep: sensor frames silent this long means the plant is gone
-    start_wait_s: float = 10.0
-    busy_poll: bool = True  # spin briefly on the socket before sleeping in select while waiting for a sample
-    rehearse: bool = True  # real time: rehearse the period's hot path while the pacer spins
-    spin_s: float = 0.6e-3  # real time: how long before the period the pacer stops sleeping
+    start_wait_s: float = 10.0  # how long to wait for the first sensor frame
+    busy_poll: bool = True  # lockstep: spin briefly on the socket before sleeping in select
+    rehearse: bool = True  # real time: rehearse the period's hot path while the node spins
+    spin_s: float | None = None  # how long before a period (timer) or a due trigger frame (sample) the node
+    # stops sleeping and spins; None: TIMER_SPIN_S or SAMPLE_SPIN_S
 
 
-class ControllerNode:
+class ControllerNode(NodeBase):
+    KIND = CONTROLLER
+
     def __init__(self, cfg: ControllerNodeConfig, port: BusPort, telemetry, clock=time.perf_counter) -> None:
         s = cfg.scenario
-        self.cfg = cfg
-        self.port = port
-        self.clock = clock
-        self.tel = telemetry
+        super().__init__(cfg, port, telemetry, clock, s.control_dt)
+        if cfg.trigger not in TRIGGERS:
+            raise ValueError(f"trigger must be one of {TRIGGERS}, got {cfg.trigger!r}")
         self.app = FirmwareApp(FirmwareConfig(
             params=s.controller_params(cfg.compensation), trajectory=s.trajectory(),
             stale_after_periods=cfg.stale_after_periods, failsafe_voltage_v=cfg.failsafe_voltage_v))
         self.T = s.control_dt
-        self._set_sample_rules()
         self.n_steps = int(round(cfg.duration_s / self.T))
-        codec = port.codec
-        self.status_timer = CycleTimer(codec.cycle_time_s("ControllerStatus"), self.T, cfg.lockstep)
-        self.heartbeat_timer = CycleTimer(codec.cycle_time_s("ControllerHeartbeat"), self.T, cfg.lockstep)
-        choices = codec.message("ControllerHeartbeat").get_signal_by_name("NodeState").choices
-        self.state_value = {str(name): value for value, name in choices.items()}
+        cycle = port.codec.cycle_time_s("PlantSensors")
+        self.every = max(1, round(self.T / cycle))  # sensor frames per control period
+        self.max_age = cfg.max_sample_age_s if cfg.max_sample_age_s is not None else cycle + SAMPLE_MARGIN_S
+        default_spin = TIMER_SPIN_S if cfg.trigger == "timer" else SAMPLE_SPIN_S
+        self.spin_s = cfg.spin_s if cfg.spin_s is not None else default_spin
+        self.origin: float | None = None  # real time: clock time of reference time 0
+        self.t_ref = 0.0
         self.rows: list[tuple] = []
-        self.work = TimingStats()  # real time: busy time of a period, waiting for the sample excluded
         self.steps_done = 0
-        self.overruns = 0
-        self.late_samples = 0  # periods that had to use an older sample
+        self.overruns = 0  # periods whose work ran past the next period's start
+        self.skipped_periods = 0  # periods skipped in host stalls
+        self.stale_periods = 0  # periods run with the held sample
+        self.sample_age = TimingStats()  # from a sample's arrival to the law's run with it
         self.plant_state = None
-        self.pacer: Pacer | None = None
-        self.background_threads = 0  # threads put under SCHED_IDLE when the real-time loop started
-        self.rate = RateMeter(port, codec.bitrate)
-        self.state_changes: list[tuple[float, str]] = [(0.0, BOOTING)]
-        self._reported_state = BOOTING
-        self._fresh = False  # a sample arrived since the last period's command
-        self._sample_arrival = 0.0  # when the newest sample reached this node, on its clock
-        self._last_sensors = {"Position": 0.0, "Velocity": 0.0, "Acceleration": 0.0}
+        self._newest: tuple | None = None  # the newest sample: (signals, counter, arrival, taken in)
+        self._used: tuple | None = None  # the sample the last period used
+        self._frames_since_run = 0
         self._main = telemetry.group(CONTROLLER, CONTROLLER_SIGNALS[:6])
         self._timing = telemetry.group(CONTROLLER, CONTROLLER_SIGNALS[6:])
-        self.ab = ab_counter(telemetry)  # --rerun-ab: loop figures for windows with and without telemetry
+
+    @property
+    def state(self) -> str:
+        return self.app.state
+
+    @state.setter
+    def state(self, value: str) -> None:
+        self.app.state = value
+
+    @property
+    def sim_time(self) -> float:
+        return self.t_ref
 
     # ------------------------------------------------------------------ bus
 
     def _handle(self, decoded) -> bool:
+        """Take in one accepted frame; True when it is a sensor frame that triggers a period."""
         name, sig = decoded
         if name == "PlantSensors":
-            self.app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], int(sig["E2E_Counter"]))
-            self._last_sensors = sig
-            self._fresh = True
-            self._sample_arrival = self.port.arrival(self.clock())
-            return True
+            self._newest = (sig, int(sig["E2E_Counter"]), self.port.arrival(), self.clock())
+            self._frames_since_run += 1
+            return self._frames_since_run >= self.every or self.origin is None
         if name == "PlantHeartbeat":
             self.plant_state = int(sig["NodeState"])
         return False
 
-    def _set_sample_rules(self) -> None:
-        """The period's sample rules from the configuration (which ``epoch`` may be set into late)."""
-        cfg = self.cfg
-        self.sample_max_age_s = cfg.sample_max_age_s + (
-            0.0 if cfg.epoch is not None else 0.5 * self.port.codec.cycle_time_s("PlantSensors"))
-        self.sample_window_s = min(cfg.sample_window_s, 0.8 * self.T)
-
-    def _has_sample_since(self, period_start: float) -> bool:
-        """Whether a sample came since the last command and is this period's: it reached the node
-        at most ``sample_max_age_s`` (see :class:`ControllerNodeConfig`) before ``period_start``,
-        by its receive timestamp."""
-        return self._fresh and self._sample_arrival >= period_start - self.sample_max_age_s
-
     def _drain(self) -> None:
         self.port.drain(self._handle)
 
-    def _rehearsal(self):
-        """What the pacer runs while it spins before a period (see :class:`~hil.timing.Pacer`).
+    def _young_sample(self, at: float) -> tuple | None:
+        """The newest sample if no period used it yet and it arrived at most ``max_sample_age_s``
+        before clock time ``at``, else None."""
+        newest = self._newest
+        if newest is not None and newest is not self._used and at - newest[2] <= self.max_age:
+            return newest
+        return None
 
-        A call takes in one frame already queued (the mid-period sample, an own echo, a status
-        frame), for real, so that the period starts with an empty queue; when none is queued it
-        runs the period's hot path on scratch copies: the newest sample through a scratch plant
-        codec and a scratch controller codec, a copy of the firmware (its state is immutable, so
-        the copy shares nothing that the real one changes), and the command's encoding. Nothing
-        is sent. Each call does one bounded piece, so the pacer can tell whether the next fits.
+    def _rehearsal(self, drain: bool):
+        """What the node runs while it spins before a period.
+
+        With ``drain``, a call takes in one frame already queued, for real; when none is (or
+        without ``drain``) it runs the period's hot path on scratch copies: the newest sample
+        through a scratch plant codec and a scratch controller codec, a copy of the firmware (its
+        state is immutable, so the copy shares nothing that the real one changes), and the
+        command's encoding. Nothing is sent. Each call does one bounded piece.
         """
         db = self.port.codec.db
         plant_side, own_side = Codec("Plant", db=db), Codec("Controller", db=db)
         signals = ("Position", "Velocity", "Acceleration")
+        blank = {k: 0.0 for k in signals}
 
         def rehearse() -> None:
-            # A queued frame is real work: one a call, so that each call's cost stays predictable.
-            if self.port.drain(self._handle, limit=1):
+            if drain and self.port.drain(self._handle, limit=1):
                 return
-            sample = self._last_sensors
+            sample = self._newest[0] if self._newest is not None else blank
             frame = plant_side.encode("PlantSensors", {k: sample[k] for k in signals})
             own_side.reset_sequence()
             decoded = own_side.decode(frame) if frame is not None else None
@@ -166,37 +169,47 @@ class ControllerNode:
             if decoded is not None:
                 sig = decoded[1]
                 app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], int(sig["E2E_Counter"]))
-            cmd = app.update(self.steps_done * self.T)
+            cmd = app.update(self.t_ref)
             own_side.encode("ValveCommand", {"ValveVoltage": cmd.u, "SensorCounter": cmd.sensor_counter})
 
         return rehearse
 
-    def _wait_sample(self, deadline: float) -> bool:
-        """Receive until a sensor sample arrives or ``deadline``; True if one came."""
-        return self.port.wait_for(self._handle, deadline, self.cfg.busy_poll)
-
     # ------------------------------------------------------------------ one period
 
-    def _control(self, k: int, fresh: bool) -> None:
-        t = k * self.T
-        cmd = self.app.update(t)
+    def _control(self, t_ref: float, sample: tuple | None, now: float) -> None:
+        """One control period at reference time ``t_ref`` with a new sample, or None to hold."""
+        app = self.app
+        self.t_ref = t_ref
+        if sample is not None:
+            sig, counter, arrival, _ = sample
+            app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], counter)
+            self._used = sample
+            self._frames_since_run = 0
+            self.sample_age.add(max(now - arrival, 0.0))
+        elif self.app.state != BOOTING:
+            self.stale_periods += 1
+        cmd = app.update(t_ref)
         self.port.send("ValveCommand", {"ValveVoltage": cmd.u, "SensorCounter": cmd.sensor_counter})
         y, diag = cmd.sensors, cmd.diagnostics
-        ns = int(round(t * 1e9))
+        arrival, taken = self._used[2:] if self._used is not None else (math.nan, math.nan)
+        ns = int(round(t_ref * 1e9))
+        fresh = 1.0 if sample is not None else 0.0
         if diag is not None:
-            self.rows.append((t, y.x, y.x_dot, y.x_ddot, cmd.reference[0], cmd.u, diag.u_hat, diag.d_hat, diag.e,
-                              float(cmd.sensor_counter), 1.0 if fresh else 0.0))
+            self.rows.append((t_ref, y.x, y.x_dot, y.x_ddot, cmd.reference[0], cmd.u, diag.u_hat, diag.d_hat, diag.e,
+                              float(cmd.sensor_counter), fresh, arrival, taken, now - arrival))
             self._main.append(ns, (cmd.reference[0], cmd.u, diag.u_hat, diag.d_hat, diag.e, y.x - cmd.reference[0]))
         else:
-            nan = float("nan")
-            self.rows.append((t, nan, nan, nan, cmd.reference[0], cmd.u, nan, nan, nan, float(cmd.sensor_counter), 0.0))
-        if self.app.state != self._reported_state:
-            self._reported_state = self.app.state
-            self.state_changes.append((t, self.app.state))
-            self.tel.state(CONTROLLER, ns, self.app.state)
-            if self.app.state == FAILSAFE:
-                LOG.warning("controller: no valid sensor sample for %d periods: fail-safe output %.2f V",
-                            self.cfg.stale_after_periods, self.cfg.failsafe_voltage_v)
+            nan = math.nan
+            self.rows.append((t_ref, nan, nan, nan, cmd.reference[0], cmd.u, nan, nan, nan, float(cmd.sensor_counter),
+                              0.0, arrival, taken, now - arrival))
+        if app.state != self._reported_state and app.state == FAILSAFE:
+            LOG.warning("controller: no valid sensor sample for %d periods: fail-safe output %.2f V",
+                        self.cfg.stale_after_periods, self.cfg.failsafe_voltage_v)
+        self._note_state(t_ref)
+        self.steps_done += 1
+        self._periodic(self.steps_done - 1, diag)
+
+    def _periodic(self, k: int, diag) -> None:
         now = self.clock()
         if self.status_timer.due(k, now):
             d = diag
@@ -205,73 +218,144 @@ class ControllerNode:
                 "CombinedError": d.e if d else 0.0, "LoopOverruns": min(self.overruns, 4095)})
             fps, _ = self.rate.sample(now)
             jitter = self.pacer.last_lateness if self.pacer is not None else 0.0
-            self._timing.append(ns, (jitter, float(self.overruns), fps, float(self.port.codec.stats.rejected)))
+            self._timing.append(int(round(self.t_ref * 1e9)),
+                                (jitter, float(self.overruns), fps, float(self.port.codec.stats.rejected)))
         if self.heartbeat_timer.due(k, now):
             self._heartbeat()
-        self.steps_done = k + 1
 
-    def _heartbeat(self) -> None:
-        self.port.send("ControllerHeartbeat", {
-            "NodeState": self.state_value[self.app.state],
-            "StaleSensorFault": 1 if self.app.stale_sensor_fault else 0,
-            "CommandTimeoutFault": 0,
-            "DeadlineMisses": min(self.overruns, 0xFFFF),
-            "RejectedFrames": min(self.port.codec.stats.rejected, 0xFFFF),
-        })
+    def _heartbeat_signals(self) -> dict:
+        return {"StaleSensorFault": 1 if self.app.stale_sensor_fault else 0, "CommandTimeoutFault": 0,
+                "DeadlineMisses": min(self.overruns + self.skipped_periods, 0xFFFF),
+                "RejectedFrames": min(self.port.codec.stats.rejected, 0xFFFF)}
+
+    def _done(self, t_ref: float) -> bool:
+        return t_ref > (self.n_steps - 0.5) * self.T
+
+    def _booting(self, give_up: float) -> None:
+        """Before the first sample: fail after ``start_wait_s``."""
+        if self.clock() > give_up:
+            raise NodeFailure(f"no sensor frame within {self.cfg.start_wait_s:g} s: "
+                              "the plant is not publishing on this bus")
 
     # ------------------------------------------------------------------ loops
 
-    def run(self) -> None:
-        self.tel.state(CONTROLLER, 0, BOOTING)
-        try:
-            if self.cfg.lockstep:
-                self._run_lockstep()
-            else:
-                self._run_realtime()
-        finally:
-            self.app.state = STOPPED
-            self.tel.state(CONTROLLER, int(round(self.steps_done * self.T * 1e9)), STOPPED)
-            self.state_changes.append((self.steps_done * self.T, STOPPED))
-            self._heartbeat()
-
     def _run_realtime(self) -> None:
-        cfg, clock = self.cfg, self.clock
-        start = cfg.epoch if cfg.epoch is not None else clock() + 0.05
-        self._set_sample_rules()
-        lead = cfg.drain_lead_s
-        self.pacer, self.background_threads = start_pacer(
-            self.T, start - lead, cfg.spin_s, clock, self._rehearsal() if cfg.rehearse else None, self.tel)
-        pacer = self.pacer
+        if self.cfg.trigger == "timer":
+            self._run_timer()
+        else:
+            self._run_sample_triggered()
+
+    def _run_timer(self) -> None:
+        cfg, clock, T = self.cfg, self.clock, self.T
+        start = cfg.start_at if cfg.start_at is not None else clock() + 0.05
+        pacer = self._start_pacer(T, start, self._rehearsal(drain=True) if cfg.rehearse else None)
+        give_up = start + cfg.start_wait_s
+        tick0 = None
         ab = self.ab
-        k = 0
-        while k < self.n_steps:
+        while True:
             skipped = pacer.wait()
-            if skipped:
-                self.overruns += skipped
-                k += skipped
-                if k >= self.n_steps:
-                    break
-            period_start = pacer.deadline(pacer.tick) + lead
             woke = clock()
+            period = pacer.deadline(pacer.tick)
             self._drain()
-            waited = 0.0
-            if not self._has_sample_since(period_start):
-                wait_start = clock()
-                if not self._wait_sample(period_start + self.sample_window_s):
-                    self._drain()  # held up past the window, the node may find the sample queued
-                    if not self._has_sample_since(period_start):
-                        self.late_samples += 1
-                waited = clock() - wait_start
-            self._control(k, self._fresh)
-            self._fresh = False
-            work = clock() - woke - waited
+            sample = self._young_sample(period)
+            if tick0 is None:
+                if sample is None:
+                    self._booting(give_up)
+                    if pacer.tick % self.heartbeat_timer.every == 0:
+                        self._heartbeat()
+                    continue
+                tick0, self.origin = pacer.tick, period
+            elif skipped:
+                self.skipped_periods += skipped
+            t_ref = (pacer.tick - tick0) * T
+            if self._done(t_ref):
+                break
+            self._control(t_ref, sample, woke)
+            work = clock() - woke
             self.work.add(work)
             if ab is not None:
-                ab.period(k * self.T)
-                ab.worked(k * self.T, work)
-            if clock() > pacer.deadline(pacer.tick + 1) + lead:
+                ab.period(t_ref)
+                ab.worked(t_ref, work)
+            if clock() > pacer.deadline(pacer.tick + 1):
                 self.overruns += 1
-            k += 1
+
+    def _run_sample_triggered(self) -> None:
+        cfg, clock, T = self.cfg, self.clock, self.T
+        self._start_realtime()
+        warm = self._rehearsal(drain=False) if cfg.rehearse else None
+        give_up = clock() + cfg.start_wait_s
+        expected = None  # when the next trigger frame is due
+        ab = self.ab
+        while True:
+            if expected is None:
+                got = self.port.heartbeat_until(self._heartbeat, self._handle, give_up - clock(),
+                                                self.heartbeat_timer.cycle_s)
+                if not got:
+                    self._booting(give_up)
+            else:
+                got = self._wait_trigger(expected, expected + self.max_age, warm)
+            woke = clock()
+            if got:
+                self._drain()  # frames queued behind the trigger (a held-up node): use the newest
+            young = self._young_sample(woke)
+            if got and young is not None:
+                arrival = young[2]
+                if self.origin is None:
+                    self.origin = arrival
+                elif arrival > expected + T:
+                    self.skipped_periods += int((arrival - expected) // T)
+                t_ref = arrival - self.origin
+                sample = young
+                expected = arrival + T
+            elif expected is not None and woke >= expected + self.max_age:
+                # no trigger in time: the period runs with the newest sample if it is young, else holds
+                missed = int((woke - expected - self.max_age) // T)
+                self.skipped_periods += missed
+                expected += missed * T
+                t_ref = expected - self.origin
+                sample = young
+                expected += T
+            else:
+                continue  # an old frame: wait for the next
+            if self._done(t_ref):
+                break
+            self._control(t_ref, sample, woke)
+            work = clock() - woke
+            self.work.add(work)
+            if ab is not None:
+                ab.period(t_ref)
+                ab.worked(t_ref, work)
+            if clock() > expected:
+                self.overruns += 1
+
+    def _wait_trigger(self, expected: float, deadline: float, warm) -> bool:
+        """Receive until a trigger frame or ``deadline``: asleep in select (an idle window for
+        the telemetry flusher) until shortly before the frame is ``expected``, then spinning on
+        the socket, rehearsing while there is time, so that the frame is taken the moment it comes."""
+        port, clock, idle = self.port, self.clock, self.idle
+        spin_from = expected - self.spin_s
+        cost = 0.0
+        while True:
+            now = clock()
+            if now >= deadline:
+                return False
+            if now < spin_from:
+                idle.open(spin_from)
+                decoded = port.poll(min(spin_from, deadline) - now)
+                idle.close()
+            else:
+                decoded = port.poll(0.0)
+                if decoded is EMPTY:
+                    # The frame's sender may be waiting for this very CPU (a woken task does not
+                    # preempt a spinning one at once): measured here without the yield, the plant
+                    # woke up to 1.9 ms late, held until this wait gave up.
+                    os.sched_yield()
+                if decoded is EMPTY and warm is not None and expected - now > 2.0 * cost + 20e-6:
+                    warm()
+                    cost = min(clock() - now, self.spin_s / 3)
+                    continue
+            if decoded and self._handle(decoded):
+                return True
 
     def _run_lockstep(self) -> None:
         cfg, clock = self.cfg, self.clock
@@ -279,12 +363,10 @@ class ControllerNode:
         if self.n_steps > 0:
             self._await_first_sample(cfg.start_wait_s)
         while k < self.n_steps:
-            if k > 0:
-                self._fresh = False
-                if not self._wait_sample(clock() + cfg.reply_timeout_s):
-                    raise NodeFailure(f"lockstep: no sensor frame for {cfg.reply_timeout_s:g} s after control "
-                                      f"step {k}: the plant is not publishing on this bus")
-            self._control(k, True)
+            if k > 0 and not self.port.wait_for(self._handle, clock() + cfg.reply_timeout_s, cfg.busy_poll):
+                raise NodeFailure(f"lockstep: no sensor frame for {cfg.reply_timeout_s:g} s after control "
+                                  f"step {k}: the plant is not publishing on this bus")
+            self._control(k * self.T, self._newest, clock())
             k += 1
 
     def _await_first_sample(self, timeout: float) -> None:
@@ -293,7 +375,6 @@ class ControllerNode:
         The plant sends its first sample only once it has heard this heartbeat, so the two nodes
         can be started in either order.
         """
-        self._fresh = False
         if not self.port.heartbeat_until(self._heartbeat, self._handle, timeout, self.heartbeat_timer.cycle_s,
                                          self.cfg.busy_poll):
             raise NodeFailure(f"lockstep: no sensor frame within {timeout:g} s: "
@@ -304,22 +385,22 @@ class ControllerNode:
     def record(self) -> dict[str, np.ndarray]:
         return rows_to_columns(self.rows, RECORD_COLUMNS)
 
-    def report(self) -> dict:
-        pacer = self.pacer
+    def write_export(self, path) -> None:
+        """The firmware's own view as CSV: one row per control period, :data:`EXPORT_COLUMNS`."""
+        rec = self.record()
+        write_columns_csv(path, {name: rec[name] for name in EXPORT_COLUMNS})
+
+    def _report(self) -> dict:
         return {
-            "node": "controller",
-            "mode": "lockstep" if self.cfg.lockstep else "realtime",
+            "trigger": "lockstep" if self.cfg.lockstep else self.cfg.trigger,
             "steps": self.steps_done,
-            "sim_time_s": self.steps_done * self.T,
-            "state": self.app.state,
-            "state_changes": self.state_changes,
+            "sim_time_s": self.t_ref,
+            "origin_s": self.origin,
+            "max_sample_age_s": self.max_age,
+            "sample_age_s": self.sample_age.summary(),
+            "stale_periods": self.stale_periods,
             "stale_sensor_events": self.app.stale_events,
             "loop_overruns": self.overruns,
-            "late_samples": self.late_samples,
-            **pacer_summary(pacer, self.background_threads),
-            "work_s": self.work.summary(),
-            "telemetry_ab": self.ab.summary() if self.ab is not None else None,
-            "skipped_periods": pacer.missed if pacer is not None else 0,
+            "skipped_periods": self.skipped_periods,
             "plant_state": self.plant_state,
-            "bus": self.port.summary(),
         }

@@ -22,7 +22,7 @@ LOG = logging.getLogger(__name__)
 EMPTY = False  # poll() found no frame at all (None: a frame came but was not accepted)
 BUSY_POLL_S = 300e-6  # with busy polling: spin this long on the socket before sleeping in select
 MAX_STAMP_AGE_S = 1.0  # a receive timestamp older than this (or in the future) is not trusted
-STAMP_TOLERANCE_S = 1e-4  # time.time() against the kernel's stamp: read at different instants
+STAMP_TOLERANCE_S = 2e-5  # time.time() against the kernel's stamp, and the two clocks read back to back
 
 
 class BusPort:
@@ -56,17 +56,25 @@ class BusPort:
         self.bits += Codec.frame_bits(msg)
         return msg
 
-    def arrival(self, now: float) -> float:
+    def arrival(self) -> float:
         """When the last polled frame reached this node's interface, on the port's clock.
 
-        ``now`` is the port clock at the moment the frame was taken in. A node that the host held
-        up takes a queued frame late; the frame's receive timestamp (python-can's, on the
-        ``time.time()`` scale: the kernel's for udp_multicast and SocketCAN, the adapter's for
-        most hardware) still says when it came. A timestamp that is older than MAX_STAMP_AGE_S
-        or lies in the future (an interface with its own time base, a clock step) is not used:
-        the frame then counts as arriving ``now``.
+        A node that the host held up takes a queued frame late; the frame's receive timestamp
+        (python-can's, on the ``time.time()`` scale: the kernel's for udp_multicast and SocketCAN,
+        the adapter's for most hardware) still says when it came. It is carried over to the
+        port's clock by reading both clocks back to back (again if something came between the
+        reads). A timestamp that is older than MAX_STAMP_AGE_S or lies in the future (an
+        interface with its own time base, a clock step) is not used: the frame then counts as
+        arriving now.
         """
-        age = time.time() - self.last_timestamp
+        clock = self.clock
+        for _ in range(3):
+            w0 = time.time()
+            now = clock()
+            w1 = time.time()
+            if w1 - w0 <= STAMP_TOLERANCE_S:
+                break
+        age = 0.5 * (w0 + w1) - self.last_timestamp
         if -STAMP_TOLERANCE_S <= age <= MAX_STAMP_AGE_S:
             return now - max(age, 0.0)
         return now

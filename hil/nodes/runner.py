@@ -24,7 +24,7 @@ try:
 except ImportError:  # pragma: no cover - Windows
     resource = None
 
-from ..argtypes import positive_float
+from ..argtypes import milliseconds, positive_float
 from ..bus.codec import Codec
 from ..bus.config import bus_config_from_args, open_bus
 from ..errors import HilError, NodeFailure
@@ -34,7 +34,8 @@ from .port import BusPort, StopRequested, install_stop_handlers
 
 LOG = logging.getLogger(__name__)
 
-READY = "ready"  # the line a child prints when its bus is open; the parent answers with the epoch
+READY = "ready"  # the line a child prints when its bus is open; the parent answers with the start time
+NOW = "now"  # the start line that leaves the start time to the node
 
 # How long the loop thread can wait for the GIL while another thread of the node (the telemetry
 # flusher) runs Python code: CPython's default is 5 ms, two lockstep steps or four plant periods.
@@ -54,11 +55,14 @@ def _watch_parent(parent_pid: int) -> None:
     threading.Thread(target=loop, name="parent-watch", daemon=True).start()
 
 
-def _read_epoch(timeout_s: float = 60.0) -> float:
+def _read_start() -> float | None:
+    """Announce READY, then read the start line: a clock time to start at, or NOW."""
     print(READY, flush=True)
     line = sys.stdin.readline()
     if not line:
         raise NodeFailure("the parent closed the start channel before the run began")
+    if line.strip() == NOW:
+        return None
     try:
         return float(line)
     except ValueError:
@@ -104,7 +108,8 @@ def thread_cpu_s() -> dict[str, float]:
 def common_config(args, scenario) -> dict:
     """The node-config fields both nodes take from the shared command-line options."""
     return dict(scenario=scenario, duration_s=args.duration or scenario.spec.run.duration_s,
-                lockstep=args.lockstep, busy_poll=args.busy_poll,
+                lockstep=args.lockstep, busy_poll=args.busy_poll, rehearse=args.rehearse,
+                **({} if args.spin is None else {"spin_s": args.spin}),
                 reply_timeout_s=args.reply_timeout, start_wait_s=5 * args.reply_timeout)
 
 
@@ -137,8 +142,7 @@ def run_node(kind: str, args, make_node) -> int:
         if args.realtime_priority:
             try_realtime_priority()
         if args.sync_stdin:
-            epoch = _read_epoch()
-            node.cfg = type(node.cfg)(**{**node.cfg.__dict__, "epoch": epoch})
+            node.cfg = type(node.cfg)(**{**node.cfg.__dict__, "start_at": _read_start()})
         node.run()
     except StopRequested as exc:
         status, error = 130, f"stopped by {exc}"
@@ -160,6 +164,9 @@ def run_node(kind: str, args, make_node) -> int:
             _write(args.report, lambda p: p.write_text(json.dumps(report, indent=1)))
             record = node.record()
             _write(args.record, lambda p: np.savez(p, **record))
+            if getattr(args, "export", None) is not None:
+                node.write_export(args.export)
+                print(f"wrote {args.export}", file=sys.stderr)
     if error and status == 1:
         raise NodeFailure(f"{kind}: {error}")
     if error:
@@ -169,20 +176,28 @@ def run_node(kind: str, args, make_node) -> int:
 
 def add_node_arguments(p) -> None:
     p.add_argument("--lockstep", action="store_true",
-                   help="wait, by counter, for each command before integrating "
-                        "(deterministic, as fast as the bus allows)")
+                   help="the plant sends a sample per control period and waits, by counter, for its command "
+                        "before integrating on (deterministic, as fast as the bus allows)")
     p.add_argument("--realtime-priority", action="store_true",
                    help="try SCHED_FIFO for the loop (when permitted; never required)")
     p.add_argument("--busy-poll", action=argparse.BooleanOptionalAction, default=True,
-                   help="while waiting for the other node's frame, spin on the bus for up to 0.3 ms before "
-                        "sleeping in select: a reply that comes quickly is taken at once instead of after a "
-                        "wake-up of 50-100 us (default: on)")
+                   help="lockstep: while waiting for the other node's frame, spin on the bus for up to 0.3 ms "
+                        "before sleeping in select: a reply that comes quickly is taken at once instead of after "
+                        "a wake-up of 50-100 us (default: on)")
+    p.add_argument("--rehearse", action=argparse.BooleanOptionalAction, default=True,
+                   help="real time: while the node spins before its next step, rehearse the step's encoding, "
+                        "decoding and computation on scratch copies, so that the real step runs warm (default: on)")
+    p.add_argument("--spin", type=milliseconds, default=None, metavar="MS",
+                   help="real time: stop sleeping MS before the next step, period or expected frame and spin on the "
+                        "clock (a sleep wakes 0.1 ms late, up to milliseconds at p99; spinning costs CPU). Default: "
+                        "0.6 for the plant and a timer-triggered controller, 0 for a sample-triggered one")
     p.add_argument("--reply-timeout", type=positive_float, default=2.0, metavar="S",
-                   help="lockstep: fail when the other node is silent this long "
-                        "(default 2; five times that for the first frame)")
+                   help="lockstep: fail when the other node is silent this long (default 2); a node waits five "
+                        "times that for the first frame of the other")
     p.add_argument("--report", type=Path, metavar="PATH.json", help="write the node's summary here at exit")
     p.add_argument("--record", type=Path, metavar="PATH.npz", help="write the node's per-step record here at exit")
-    # Internal: used by `hil demo` to start both nodes on one time grid and to avoid orphans.
+    # Internal: `hil demo` and the tests start a node when they choose (a start time, or "now") and
+    # avoid orphans.
     p.add_argument("--sync-stdin", action="store_true", help=argparse_suppress())
     p.add_argument("--parent-pid", type=int, default=0, help=argparse_suppress())
 

@@ -7,7 +7,8 @@ States: position x, velocity x', load pressure P_L.
     Q_L = C_d w x_sp sqrt((P_s - sgn(x_sp) P_L) / rho)                 eq. (fluxo)
     x_sp = k_v (u - d(u))                                              eq. (dzone2), (dzone3)
 
-Integrated by fixed-step RK4 with the valve voltage held over the step (zero-order hold). The
+Integrated by fixed-step RK4 with the valve voltage held over the step (zero-order hold); a step in
+which the voltage changes is integrated in pieces, one RK4 step per piece (:meth:`Plant.advance_split`). The
 square root is taken of max(P_s - sgn(x_sp) P_L, 0): when the load pressure reaches the supply
 pressure in the direction of flow the valve simply passes no flow, never a NaN or complex value.
 The hot path uses plain floats: for three states they are several times faster than numpy.
@@ -83,62 +84,89 @@ class Plant:
         """(x, x', x'') at the current time."""
         return self.x, self.x_dot, self.acceleration()
 
-    def advance(self, u: float, n: int = 1) -> None:
-        """Integrate n RK4 steps of dt with the valve voltage u held constant (zero-order hold)."""
-        self.u = u
-        self.d_applied = d = self.dead_zone(u)
-        opening = u - d  # x_sp / k_v
-        g = self._flow_gain * opening
-        s = 1.0 if opening > 0.0 else (-1.0 if opening < 0.0 else 0.0)
+    def _flow(self, u: float) -> tuple[float, float]:
+        """Flow gain times the valve opening, and the opening's sign, at voltage u."""
+        opening = u - self.dead_zone(u)  # x_sp / k_v
+        return self._flow_gain * opening, (1.0 if opening > 0.0 else (-1.0 if opening < 0.0 else 0.0))
+
+    def _rk4(self, g: float, s: float, x: float, v: float, pl: float, t: float, dt: float):
+        """One RK4 step of length dt from time t with the valve at (g, s) (see :meth:`_flow`)."""
         area, damping, stiffness, leak = self._area, self._damping, self._stiffness, self._leak
         inv_m, comp = self._inv_mass, self._compliance
         sqrt = math.sqrt
         supply = self.supply
-        dt = self.dt
         h = 0.5 * dt
-        x, v, pl = self.x, self.x_dot, self.p_load
-        t0, k = self.t0, self.steps
-        for j in range(k, k + n):
-            t = t0 + j * dt
-            ps0 = supply(t)
-            psm = supply(t + h)
-            ps1 = supply(t + dt)
-            # k1
-            d = ps0 - s * pl
-            q = g * sqrt(d) if d > 0.0 else 0.0
-            k1x = v
-            k1v = (area * pl - damping * v - stiffness * x) * inv_m
-            k1p = comp * (q - area * v - leak * pl)
-            # k2
-            x2 = x + h * k1x
-            v2 = v + h * k1v
-            p2 = pl + h * k1p
-            d = psm - s * p2
-            q = g * sqrt(d) if d > 0.0 else 0.0
-            k2v = (area * p2 - damping * v2 - stiffness * x2) * inv_m
-            k2p = comp * (q - area * v2 - leak * p2)
-            # k3
-            x3 = x + h * v2
-            v3 = v + h * k2v
-            p3 = pl + h * k2p
-            d = psm - s * p3
-            q = g * sqrt(d) if d > 0.0 else 0.0
-            k3v = (area * p3 - damping * v3 - stiffness * x3) * inv_m
-            k3p = comp * (q - area * v3 - leak * p3)
-            # k4
-            x4 = x + dt * v3
-            v4 = v + dt * k3v
-            p4 = pl + dt * k3p
-            d = ps1 - s * p4
-            q = g * sqrt(d) if d > 0.0 else 0.0
-            k4v = (area * p4 - damping * v4 - stiffness * x4) * inv_m
-            k4p = comp * (q - area * v4 - leak * p4)
+        ps0 = supply(t)
+        psm = supply(t + h)
+        ps1 = supply(t + dt)
+        # k1
+        d = ps0 - s * pl
+        q = g * sqrt(d) if d > 0.0 else 0.0
+        k1v = (area * pl - damping * v - stiffness * x) * inv_m
+        k1p = comp * (q - area * v - leak * pl)
+        # k2
+        x2 = x + h * v
+        v2 = v + h * k1v
+        p2 = pl + h * k1p
+        d = psm - s * p2
+        q = g * sqrt(d) if d > 0.0 else 0.0
+        k2v = (area * p2 - damping * v2 - stiffness * x2) * inv_m
+        k2p = comp * (q - area * v2 - leak * p2)
+        # k3
+        x3 = x + h * v2
+        v3 = v + h * k2v
+        p3 = pl + h * k2p
+        d = psm - s * p3
+        q = g * sqrt(d) if d > 0.0 else 0.0
+        k3v = (area * p3 - damping * v3 - stiffness * x3) * inv_m
+        k3p = comp * (q - area * v3 - leak * p3)
+        # k4
+        x4 = x + dt * v3
+        v4 = v + dt * k3v
+        p4 = pl + dt * k3p
+        d = ps1 - s * p4
+        q = g * sqrt(d) if d > 0.0 else 0.0
+        k4v = (area * p4 - damping * v4 - stiffness * x4) * inv_m
+        k4p = comp * (q - area * v4 - leak * p4)
+        return (x + dt * (v + 2.0 * v2 + 2.0 * v3 + v4) / 6.0,
+                v + dt * (k1v + 2.0 * k2v + 2.0 * k3v + k4v) / 6.0,
+                pl + dt * (k1p + 2.0 * k2p + 2.0 * k3p + k4p) / 6.0)
 
-            x += dt * (k1x + 2.0 * v2 + 2.0 * v3 + v4) / 6.0
-            v += dt * (k1v + 2.0 * k2v + 2.0 * k3v + k4v) / 6.0
-            pl += dt * (k1p + 2.0 * k2p + 2.0 * k3p + k4p) / 6.0
+    def advance(self, u: float, n: int = 1) -> None:
+        """Integrate n RK4 steps of dt with the valve voltage u held constant (zero-order hold)."""
+        self.u = u
+        self.d_applied = self.dead_zone(u)
+        g, s = self._flow(u)
+        rk4 = self._rk4
+        dt, t0, k = self.dt, self.t0, self.steps
+        x, v, pl = self.x, self.x_dot, self.p_load
+        for j in range(k, k + n):
+            x, v, pl = rk4(g, s, x, v, pl, t0 + j * dt, dt)
         self.x, self.x_dot, self.p_load = x, v, pl
         self.steps = k + n
+
+    def advance_split(self, segments: list[tuple[float, float]]) -> None:
+        """Integrate one step of dt in pieces: ``segments`` are ``(u, duration)`` in time order,
+        the durations summing to dt; each piece is one RK4 step of its own length with its u held.
+
+        This is how a command that arrives inside a step takes effect at its instant. One piece
+        is exactly :meth:`advance` ``(u, 1)``.
+        """
+        if len(segments) == 1:
+            self.advance(segments[0][0], 1)
+            return
+        x, v, pl = self.x, self.x_dot, self.p_load
+        t = self.t
+        u = 0.0
+        for u, tau in segments:
+            if tau > 0.0:
+                g, s = self._flow(u)
+                x, v, pl = self._rk4(g, s, x, v, pl, t, tau)
+                t += tau
+        self.x, self.x_dot, self.p_load = x, v, pl
+        self.u = u
+        self.d_applied = self.dead_zone(u)
+        self.steps += 1
 
     def supply_pressure(self) -> float:
         return self.supply(self.t)

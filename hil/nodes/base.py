@@ -1,0 +1,117 @@
+"""What every CAN node of a HIL run has: state, heartbeat and status timers, run and stop, report.
+
+A node subclasses :class:`NodeBase` and gives its loops (``_run_realtime``, ``_run_lockstep``),
+its state, its sim time and its own part of the heartbeat and the report. The real-time setup
+both nodes share is here too: a pacer that rehearses the hot path while it spins, and telemetry
+that works in the pacer's idle windows while every other thread runs under SCHED_IDLE.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from firmware_sim.app import BOOTING, STOPPED
+
+from ..telemetry.ab import ab_counter
+from ..timing import IdleWindow, Pacer, TimingStats, background_threads_idle
+from .port import BusPort, CycleTimer, RateMeter
+
+
+class NodeBase:
+    KIND = ""  # "plant" or "controller": the telemetry node and the report's "node"
+
+    def __init__(self, cfg, port: BusPort, telemetry, clock: Callable[[], float], step_s: float) -> None:
+        self.cfg = cfg
+        self.port = port
+        self.clock = clock
+        self.tel = telemetry
+        codec = port.codec
+        self._heartbeat_name = f"{codec.node}Heartbeat"
+        self.status_timer = CycleTimer(codec.cycle_time_s(f"{codec.node}Status"), step_s, cfg.lockstep)
+        self.heartbeat_timer = CycleTimer(codec.cycle_time_s(self._heartbeat_name), step_s, cfg.lockstep)
+        choices = codec.message(self._heartbeat_name).get_signal_by_name("NodeState").choices
+        self.state_value = {str(name): value for value, name in choices.items()}
+        self.state_changes: list[tuple[float, str]] = [(0.0, BOOTING)]
+        self._reported_state = BOOTING
+        self.rate = RateMeter(port, codec.bitrate)
+        self.ab = ab_counter(telemetry)  # --rerun-ab: loop figures for windows with and without telemetry
+        self.work = TimingStats()  # real time: busy time of a loop step, waiting excluded
+        self.pacer: Pacer | None = None
+        self.idle: IdleWindow | None = None
+        self.background_threads = 0  # threads put under SCHED_IDLE when the real-time loop started
+        self.loop_wall_s: float | None = None
+        self.spin_s = cfg.spin_s
+
+    # -- what a node gives ----------------------------------------------------------------------
+
+    state: str  # the node's state (NodeState of the DBC)
+    sim_time: float  # the node's time of the step it is at
+
+    def _heartbeat_signals(self) -> dict:
+        raise NotImplementedError
+
+    def _report(self) -> dict:
+        raise NotImplementedError
+
+    def _finish(self) -> None:
+        """After the loop, before the node reports Stopped."""
+
+    # -- shared ---------------------------------------------------------------------------------
+
+    def _note_state(self, t: float) -> None:
+        """Record and log a change of :attr:`state` at node time ``t``."""
+        if self.state != self._reported_state:
+            self._reported_state = self.state
+            self.state_changes.append((t, self.state))
+            self.tel.state(self.KIND, int(round(t * 1e9)), self.state)
+
+    def _heartbeat(self) -> None:
+        self.port.send(self._heartbeat_name, {"NodeState": self.state_value[self.state], **self._heartbeat_signals()})
+
+    def run(self) -> None:
+        self.tel.state(self.KIND, 0, BOOTING)
+        start = self.clock()
+        try:
+            if self.cfg.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        finally:
+            self.loop_wall_s = self.clock() - start
+            self._finish()
+            self.state = STOPPED
+            self._note_state(self.sim_time)
+            self._heartbeat()
+
+    def _start_realtime(self) -> None:
+        """Telemetry works in the loop's idle windows; every other thread runs under SCHED_IDLE."""
+        self.idle = IdleWindow(self.clock)
+        self.tel.pace_with(self.idle)
+        self.background_threads = background_threads_idle(self.idle.loop_tid)
+
+    def _start_pacer(self, period_s: float, first_at: float, rehearse: Callable[[], object] | None) -> Pacer:
+        """:meth:`_start_realtime`, and a :class:`Pacer` whose first wait returns at ``first_at``;
+        ``rehearse`` runs while it spins, and the pacer opens the idle windows while it sleeps."""
+        self._start_realtime()
+        # the first wait returns at grid point 1: the grid starts one period early
+        self.pacer = Pacer(period_s, spin_s=self.spin_s, start=first_at - period_s, clock=self.clock,
+                           warm=rehearse, idle=self.idle)
+        return self.pacer
+
+    def report(self) -> dict:
+        pacer = self.pacer
+        return {
+            "node": self.KIND,
+            "mode": "lockstep" if self.cfg.lockstep else "realtime",
+            "state": self.state,
+            "state_changes": self.state_changes,
+            "loop_wall_s": self.loop_wall_s,
+            "work_s": self.work.summary(),
+            "jitter_s": pacer.stats.summary() if pacer is not None else None,
+            "rehearsals": pacer.warm_calls if pacer is not None else 0,
+            "rehearsal_overruns": pacer.warm_overruns if pacer is not None else 0,
+            "background_threads_idle": self.background_threads,
+            "telemetry_ab": self.ab.summary() if self.ab is not None else None,
+            **self._report(),
+            "bus": self.port.summary(),
+        }

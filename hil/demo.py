@@ -1,12 +1,12 @@
 """``hil demo``: plant and controller as two OS processes on a fresh channel of one bus.
 
 The parent starts both nodes (``python -m hil plant|controller``) and waits until each has opened
-the bus. Then it tells the controller to start on its own clock, at whatever phase that gives, and
-the plant when to start (sim time 0, a moment later): the nodes share no time grid, as a plant and
-real firmware would not. It waits for them, stops them cleanly (SIGTERM, then SIGKILL) on failure,
-timeout or Ctrl-C, and joins their records into one run record by the sample each command was
-computed from (:mod:`hil.join`). Optionally it records every frame on the bus with python-can's
-writers (``--can-log``).
+the bus. Then it tells the controller to start, then the plant, each on its own clock at whatever
+phase that gives: the nodes share no time grid, as a plant and real firmware would not. It waits
+for them, stops them cleanly (SIGTERM, then SIGKILL) on failure, timeout or Ctrl-C, and joins
+their records into one run record by the sample each command was computed from
+(:mod:`hil.join`). Optionally it records every frame on the bus with python-can's writers
+(``--can-log``).
 
 Children also watch their parent: if the parent dies they stop themselves, so no orphan survives.
 """
@@ -41,7 +41,6 @@ LOG = logging.getLogger(__name__)
 
 NODES = ("controller", "plant")  # start order: the listener first
 READY_TIMEOUT_S = 60.0
-START_DELAY_S = 0.2  # between the start signal and the plant's sim time 0: time for both to read it
 STOP_GRACE_S = 5.0
 
 
@@ -233,9 +232,8 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         if failed is not None:
             failures.append(f"{failed}: did not start (see its messages above)")
         else:
-            start = {"controller": NOW, "plant": repr(time.perf_counter() + START_DELAY_S)}
-            for kind in NODES:
-                procs[kind].stdin.write(f"{start[kind]}\n")
+            for kind in NODES:  # the controller first: it listens before the plant's first sample
+                procs[kind].stdin.write(f"{NOW}\n")
                 procs[kind].stdin.flush()
             budget = opts.duration_s * (4.0 if opts.lockstep else 1.0) + 30.0
             deadline = time.monotonic() + budget

@@ -99,8 +99,10 @@ def test_plant_killed_controller_goes_failsafe(tmp_path):
     rep = ctrl.report()
     print("controller report:", {k: v for k, v in rep.items() if k != "bus"})
     assert rep["exit_status"] == 0 and rep["error"] is None
-    # every period of its run, those skipped in host stalls aside (its reference starts with its first sample)
-    assert rep["steps"] + rep["skipped_periods"] == round(DURATION_S / CONTROL_DT), "it did not run to its end"
+    # to the end of its reference time (which starts with its first sample), a period at a time: a
+    # sample-triggered period may come early or late with its frame, or be skipped in a host stall
+    assert rep["sim_time_s"] >= DURATION_S - 2 * CONTROL_DT, "it did not run to its end"
+    assert abs(rep["steps"] + rep["skipped_periods"] - DURATION_S / CONTROL_DT) <= 0.01 * DURATION_S / CONTROL_DT
     changes = rep["state_changes"]
     states = [s for _, s in changes]
     assert states[-1] == "Stopped" and states[-2] == "FailSafe", changes

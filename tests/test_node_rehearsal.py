@@ -72,6 +72,7 @@ def test_plant_rehearsal_takes_commands_in_and_leaves_the_physics_alone(buses):
     rehearse = node._rehearsal()
     for _ in range(200):
         rehearse()
+    node._account()
     assert node.valve.pending == 1 and node.commands[0][1] == pytest.approx(1.5, abs=1e-3)
     assert node.port.received == {"ValveCommand": 1}
     assert peer_bus.recv(0.0) is None, "a rehearsal sent a frame"

@@ -87,11 +87,12 @@ def test_plant_applies_a_command_from_its_receive_timestamp_inside_the_step(buse
     msg = controller.encode("ValveCommand", {"ValveVoltage": 2.0, "SensorCounter": counter})
     peer_bus.send(_stamped(msg, plant.clock(), arrived))
     plant._drain()
+    plant._account()
     ((t_effect, u, t_sample, echo),) = plant.commands
     assert t_effect == pytest.approx(t0 + 0.4e-3, abs=50e-6)
     assert (u, t_sample, echo) == (pytest.approx(2.0, abs=1e-3), t0, counter)
     assert plant.timing.latency.summary()["max"] == pytest.approx(0.4e-3, abs=50e-6)
-    plant._step(ran=True)
+    plant._record(plant._step(ran=True))
     assert plant.state == "Running" and plant.rows[-1][4] == pytest.approx(2.0, abs=1e-3)
     assert plant.rows[-1][9] == counter  # the row of the sample's instant names it
 
@@ -100,13 +101,14 @@ def test_plant_applies_the_newest_command_whichever_sample_it_answers(buses, pla
     _, peer_bus = buses
     controller = Codec("Controller")
     old = plant._publish_sensors()
-    plant._step(ran=True)
+    plant._record(plant._step(ran=True))
     plant._publish_sensors()
     t0 = plant.plant.t
     msg = controller.encode("ValveCommand", {"ValveVoltage": -1.5, "SensorCounter": old})  # an older sample's
     peer_bus.send(_stamped(msg, plant.clock(), plant.origin + t0 + 0.2e-3))
     plant._drain()
-    plant._step(ran=True)
+    plant._record(plant._step(ran=True))
+    plant._account()
     assert plant.valve.u == pytest.approx(-1.5, abs=1e-3)
     assert plant.timing.latency.summary()["max"] == pytest.approx(plant.h + 0.2e-3, abs=50e-6)
 
@@ -118,10 +120,11 @@ def test_plant_lockstep_takes_a_command_at_sample_time_plus_the_modelled_latency
     counter = node._publish_sensors()
     peer_bus.send(Codec("Controller").encode("ValveCommand", {"ValveVoltage": 3.0, "SensorCounter": counter}))
     assert node._wait_command(counter, node.clock() + 1.0)
+    node._account()
     assert node.commands[0][0] == pytest.approx(1.9e-3)
-    node._step(ran=True)
+    node._record(node._step(ran=True))
     assert node.valve.u == 0.0  # not yet: 1.9 ms is in the second step
-    node._step(ran=True)
+    node._record(node._step(ran=True))
     assert node.valve.u == pytest.approx(3.0, abs=1e-3)
     assert node.timing.latency.summary()["min"] == pytest.approx(1.9e-3)
 

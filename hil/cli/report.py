@@ -18,13 +18,14 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--plots", type=Path, metavar="DIR", help="write the four panels as PNG")
     p.add_argument("--export", type=Path, metavar="RUN.csv", help="write the run record as CSV")
     p.add_argument("--scenario", default="paper-constant", metavar="NAME|PATH.toml",
-                   help="the scenario of the run, for the period of x_d (default paper-constant)")
+                   help="the scenario of the run, for x_d and its period (default paper-constant)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    period = load_scenario(args.scenario).trajectory().period_s
-    record = record_from_recording(args.recording)
+    trajectory = load_scenario(args.scenario).trajectory()
+    period = trajectory.period_s
+    record = record_from_recording(args.recording, trajectory)
     if args.plots:
         from ..plots import write_plots  # matplotlib only when figures are asked for
 

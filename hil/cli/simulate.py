@@ -10,7 +10,7 @@ from ..metrics import compute_metrics, format_table
 from ..scenario import load_scenario
 from ..simulate import run_in_process
 from ..telemetry import add_telemetry_arguments, telemetry_from_args
-from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS, PLANT, PLANT_SIGNALS
+from ..telemetry.blueprint import CONTROLLER, CONTROLLER_MAIN, PLANT, PLANT_PHYSICS
 from .common import Progress, add_scenario_argument, numbered_path
 
 
@@ -33,8 +33,8 @@ def add_subparser(subparsers) -> None:
 
 def _telemetry_hook(tel):
     """An on_step callback logging the run under the same entities as the two HIL nodes."""
-    plant = tel.group(PLANT, PLANT_SIGNALS[:7])
-    controller = tel.group(CONTROLLER, CONTROLLER_SIGNALS[:6])
+    plant = tel.group(PLANT, PLANT_PHYSICS)
+    controller = tel.group(CONTROLLER, CONTROLLER_MAIN)
 
     def on_step(k, row):
         t, x, x_d, u, d_hat, d, u_hat, e, v, a, ps, pl = row

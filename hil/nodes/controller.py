@@ -37,7 +37,13 @@ from ..bus.codec import Codec
 from ..errors import NodeFailure
 from ..record import rows_to_columns, write_columns_csv
 from ..scenario import Scenario
-from ..telemetry.blueprint import CONTROLLER, CONTROLLER_SIGNALS
+from ..telemetry.blueprint import (
+    CONTROLLER,
+    CONTROLLER_MAIN,
+    CONTROLLER_SAMPLE_SIGNALS,
+    CONTROLLER_TIMING,
+    ORIGIN_SIGNAL,
+)
 from ..timing import TimingStats
 from .base import NodeBase
 from .port import EMPTY, BusPort
@@ -105,8 +111,10 @@ class ControllerNode(NodeBase):
         self._newest: tuple | None = None  # the newest sample: (signals, counter, arrival, taken in)
         self._used: tuple | None = None  # the sample the last period used
         self._frames_since_run = 0
-        self._main = telemetry.group(CONTROLLER, CONTROLLER_SIGNALS[:6])
-        self._timing = telemetry.group(CONTROLLER, CONTROLLER_SIGNALS[6:])
+        self._main = telemetry.group(CONTROLLER, CONTROLLER_MAIN)
+        self._timing = telemetry.group(CONTROLLER, CONTROLLER_TIMING)
+        self._samples = telemetry.group(CONTROLLER, CONTROLLER_SAMPLE_SIGNALS)
+        self._origin = telemetry.group(CONTROLLER, (ORIGIN_SIGNAL,))
 
     @property
     def state(self) -> str:
@@ -181,19 +189,23 @@ class ControllerNode(NodeBase):
         app = self.app
         self.t_ref = t_ref
         if sample is not None:
-            sig, counter, arrival, _ = sample
+            sig, counter, _, _ = sample
             app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], counter)
             self._used = sample
             self._frames_since_run = 0
-            self.sample_age.add(max(now - arrival, 0.0))
         elif self.app.state != BOOTING:
             self.stale_periods += 1
         cmd = app.update(t_ref)
         self.port.send("ValveCommand", {"ValveVoltage": cmd.u, "SensorCounter": cmd.sensor_counter})
+        if sample is not None:
+            self.sample_age.add(max(now - sample[2], 0.0))
         y, diag = cmd.sensors, cmd.diagnostics
         arrival, taken = self._used[2:] if self._used is not None else (math.nan, math.nan)
         ns = int(round(t_ref * 1e9))
         fresh = 1.0 if sample is not None else 0.0
+        if self.steps_done == 0:
+            self._origin.append(0, (math.nan if self.origin is None else self.origin,))
+        self._samples.append(ns, (float(cmd.sensor_counter), taken, fresh))
         if diag is not None:
             self.rows.append((t_ref, y.x, y.x_dot, y.x_ddot, cmd.reference[0], cmd.u, diag.u_hat, diag.d_hat, diag.e,
                               float(cmd.sensor_counter), fresh, arrival, taken, now - arrival))
@@ -373,9 +385,14 @@ class ControllerNode(NodeBase):
         """Lockstep start: heartbeat (Booting) every cycle until the plant's first sample.
 
         The plant sends its first sample only once it has heard this heartbeat, so the two nodes
-        can be started in either order.
+        can be started in either order; a plant heartbeat is answered at once.
         """
-        if not self.port.heartbeat_until(self._heartbeat, self._handle, timeout, self.heartbeat_timer.cycle_s,
+        def handle(decoded) -> bool:
+            if decoded[0] == "PlantHeartbeat":  # the plant is listening: answer at once, it waits for this
+                self._heartbeat()
+            return self._handle(decoded)
+
+        if not self.port.heartbeat_until(self._heartbeat, handle, timeout, self.heartbeat_timer.cycle_s,
                                          self.cfg.busy_poll):
             raise NodeFailure(f"lockstep: no sensor frame within {timeout:g} s: "
                               "the plant is not publishing on this bus")

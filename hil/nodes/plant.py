@@ -35,7 +35,7 @@ from ..plant.model import Plant, PlantState
 from ..plant.timed import TimedValve
 from ..record import rows_to_columns
 from ..scenario import Scenario
-from ..telemetry.blueprint import PLANT, PLANT_SIGNALS
+from ..telemetry.blueprint import ORIGIN_SIGNAL, PLANT, PLANT_PHYSICS, PLANT_SAMPLE_SIGNALS, PLANT_TIMING
 from ..timing import TimingStats
 from .base import NodeBase
 from .command_timing import CommandTiming
@@ -92,12 +92,15 @@ class PlantNode(NodeBase):
         self.controller_state: int | None = None
         self.rows: list[tuple] = []
         self.commands: list[tuple] = []
+        self._arrived: list[tuple] = []  # commands scheduled, not yet accounted for
         self._sample = (-1.0, math.nan)  # counter and send time of the sample of the present instant
         self._echo = -1  # the counter the newest command echoed
         self.step_time = TimingStats()  # lockstep: wall time of a control step, sample to sample
         self.skipped_steps = 0
-        self._phys = telemetry.group(PLANT, PLANT_SIGNALS[:7])
-        self._timing = telemetry.group(PLANT, PLANT_SIGNALS[7:])
+        self._phys = telemetry.group(PLANT, PLANT_PHYSICS)
+        self._timing = telemetry.group(PLANT, PLANT_TIMING)
+        self._samples = telemetry.group(PLANT, PLANT_SAMPLE_SIGNALS)
+        self._origin = telemetry.group(PLANT, (ORIGIN_SIGNAL,))
 
     @property
     def sim_time(self) -> float:
@@ -110,19 +113,24 @@ class PlantNode(NodeBase):
         if name == "ValveCommand":
             echo = int(sig["SensorCounter"])
             if self.cfg.lockstep:
-                t_sample = self.timing.sample_time(echo)
+                t_sample = self.timing.sample_time(echo)  # the newest sample of that counter
                 t = self.plant.t if t_sample is None else t_sample + self.cfg.latency_s
             elif self.origin is not None:
                 t = self.port.arrival() - self.origin
             else:  # before the loop began: at once
                 t = self.plant.t
-            t_sample = self.timing.command(t, echo)
-            t_effect = self.valve.schedule(t, sig["ValveVoltage"])
-            self.commands.append((t_effect, sig["ValveVoltage"], math.nan if t_sample is None else t_sample,
-                                  float(echo)))
+            u = sig["ValveVoltage"]
+            self._arrived.append((t, echo, self.valve.schedule(t, u), u))
             self._echo = echo
         elif name == "ControllerHeartbeat":
             self.controller_state = int(sig["NodeState"])
+
+    def _account(self) -> None:
+        """The bookkeeping of the commands that arrived (after the sample is out: it can wait)."""
+        for t, echo, t_effect, u in self._arrived:
+            t_sample = self.timing.command(t, echo)
+            self.commands.append((t_effect, u, math.nan if t_sample is None else t_sample, float(echo)))
+        self._arrived.clear()
 
     def _drain(self) -> None:
         """Take in everything already received, without waiting."""
@@ -135,8 +143,10 @@ class PlantNode(NodeBase):
         if msg is None:
             return None
         c = self.port.last_counter(msg)
-        self.timing.sample_sent(c, self.plant.t)
+        t = self.plant.t
+        self.timing.sample_sent(c, t)
         self._sample = (float(c), sent)
+        self._samples.append(int(round(t * 1e9)), self._sample)
         return c
 
     def _rehearsal(self):
@@ -171,8 +181,8 @@ class PlantNode(NodeBase):
         self.state = state
         self._note_state(t)
 
-    def _step(self, ran: bool) -> None:
-        """Integrate the step from the present instant with the commands due in it; record it."""
+    def _step(self, ran: bool) -> tuple:
+        """Integrate the step from the present instant with the commands due in it; its record row."""
         plant, valve, wd = self.plant, self.valve, self.watchdog
         t0 = plant.t
         x, v, a = plant.sensors()
@@ -194,9 +204,11 @@ class PlantNode(NodeBase):
         self._sample = (-1.0, math.nan)
         if self.ab is not None and (plant.steps - 1) % self.ratio == 0:  # a control period began at t0
             self.ab.period(t0)
-        row = (t0, x, v, a, valve.u, plant.d_applied, ps, pl, float(len(applied)), counter, sent)
+        return (t0, x, v, a, valve.u, plant.d_applied, ps, pl, float(len(applied)), counter, sent)
+
+    def _record(self, row: tuple) -> None:
         self.rows.append(row)
-        self._phys.append(int(round(t0 * 1e9)), row[1:8])  # x, x', x'', u, d, P_s, P_L
+        self._phys.append(int(round(row[0] * 1e9)), row[1:8])  # x, x', x'', u, d, P_s, P_L
 
     def _periodic(self, now: float) -> None:
         t = self.plant.t
@@ -223,6 +235,7 @@ class PlantNode(NodeBase):
     def _run_realtime(self) -> None:
         clock, h, n = self.clock, self.h, self.n_steps
         self.origin = self.cfg.start_at if self.cfg.start_at is not None else clock() + 0.05
+        self._origin.append(0, (self.origin,))
         pacer = self._start_pacer(h, self.origin, self._rehearsal() if self.cfg.rehearse else None)
         ab = self.ab
         while True:
@@ -235,11 +248,16 @@ class PlantNode(NodeBase):
                 # with the commands that arrived meanwhile, each at its own time.
                 self.skipped_steps += skipped
                 self.timing.stalled(self.plant.t, instant * h)
+            rows = []
             while self.plant.steps < instant:
-                self._step(ran=instant - self.plant.steps <= 1 or not skipped)
+                rows.append(self._step(ran=instant - self.plant.steps <= 1 or not skipped))
+            if instant < n:
+                self._publish_sensors()  # the sample first: the bookkeeping can wait
+            self._account()
+            for row in rows:
+                self._record(row)
             if instant >= n:
                 break
-            self._publish_sensors()
             self._periodic(woke)
             work = clock() - woke
             self.work.add(work)
@@ -249,22 +267,29 @@ class PlantNode(NodeBase):
     def _run_lockstep(self) -> None:
         cfg, clock = self.cfg, self.clock
         self._await_controller(cfg.start_wait_s)
-        last = None
-        while self.plant.steps < self.n_steps:
-            now = clock()
-            if last is not None:
-                self.step_time.add(now - last)
-            last = now
-            counter = self._publish_sensors()
+        self._origin.append(0, (math.nan,))
+        last = clock()
+        counter = self._publish_sensors()
+        while True:
             if counter is None:
                 raise NodeFailure(f"plant: cannot send the sensor frame at t = {self.plant.t:.4f} s")
             if not self._wait_command(counter, clock() + cfg.reply_timeout_s):
                 raise NodeFailure(
                     f"lockstep: no command for the sample at t = {self.plant.t:.4f} s within "
                     f"{cfg.reply_timeout_s:g} s: the controller is not answering on this bus")
-            for _ in range(min(self.ratio, self.n_steps - self.plant.steps)):
-                self._step(ran=True)
-                self._periodic(clock())
+            rows = [self._step(ran=True) for _ in range(min(self.ratio, self.n_steps - self.plant.steps))]
+            done = self.plant.steps >= self.n_steps
+            if not done:  # the next sample goes out before the bookkeeping: the controller works meanwhile
+                now = clock()
+                counter = self._publish_sensors()
+                self.step_time.add(now - last)
+                last = now
+            self._account()
+            for row in rows:
+                self._record(row)
+            self._periodic(clock())
+            if done:
+                break
 
     def _wait_command(self, counter: int, deadline: float) -> bool:
         """Receive until the command echoing ``counter`` arrives or ``deadline``; True if it came."""
@@ -289,6 +314,7 @@ class PlantNode(NodeBase):
                               "the controller is not answering on this bus")
 
     def _finish(self) -> None:
+        self._account()
         stopped = self.controller_state == self.state_value.get("Stopped")
         self.timing.finish(self.plant.t, peer_stopped=stopped)
 

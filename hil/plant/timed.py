@@ -58,11 +58,15 @@ class TimedValve:
         later step.
         """
         plant = self.plant
-        t0 = plant.t
+        times = self._times
         t1 = plant.t0 + (plant.steps + 1) * plant.dt
-        n = bisect.bisect_left(self._times, t1)
-        applied = list(zip(self._times[:n], self._volts[:n], strict=True))
-        del self._times[:n], self._volts[:n]
+        if close_at is None and (not times or times[0] >= t1):  # the usual case: nothing changes
+            plant.advance(self.u, 1)
+            return []
+        t0 = plant.t
+        n = bisect.bisect_left(times, t1)
+        applied = list(zip(times[:n], self._volts[:n], strict=True))
+        del times[:n], self._volts[:n]
         events = applied
         if close_at is not None and close_at < t1 and (not applied or close_at < applied[0][0]):
             events = [(max(close_at, t0), 0.0), *applied]

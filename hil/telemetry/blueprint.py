@@ -15,7 +15,11 @@ the right. The time panel starts on the ``sim_time`` timeline.
 
 from __future__ import annotations
 
-import rerun.blueprint as rrb
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import rerun.blueprint as rrb
+
 
 APP_ID = "ehs_hil"
 """The Rerun application id of every recording of this project."""
@@ -61,6 +65,22 @@ CONTROLLER_SIGNALS: tuple[str, ...] = (
 )
 
 
+# Groups the nodes log (slices of the tuples above, by name).
+PLANT_PHYSICS = PLANT_SIGNALS[:7]
+PLANT_TIMING = PLANT_SIGNALS[7:]
+CONTROLLER_MAIN = CONTROLLER_SIGNALS[:6]
+CONTROLLER_TIMING = CONTROLLER_SIGNALS[6:]
+
+# Which sample is which, so that a reader can join the two nodes' rows as ``hil demo`` does
+# (:mod:`hil.join`): the plant logs each sample it sends (alive counter, clock time of the send),
+# the controller the sample each period used (counter, clock time it was taken in, 1 if new), and
+# each node once the clock time of its time 0 (NaN in lockstep, where both count from the first
+# sample).
+PLANT_SAMPLE_SIGNALS: tuple[str, ...] = ("sample/counter", "sample/sent")
+CONTROLLER_SAMPLE_SIGNALS: tuple[str, ...] = ("sample/counter", "sample/taken", "sample/fresh")
+ORIGIN_SIGNAL = "clock/origin"
+
+
 def entity(node: str, signal: str) -> str:
     """The entity path of ``signal`` of ``node``: ``entity("plant", "position/x")`` is ``/plant/position/x``."""
     return f"/{node.strip('/')}/{signal.strip('/')}"
@@ -93,6 +113,12 @@ CONTROLLER_OVERRUNS = entity(CONTROLLER, "timing/overruns")
 CONTROLLER_BUS_FRAMES = entity(CONTROLLER, "bus/frames_per_s")
 CONTROLLER_BUS_REJECTED = entity(CONTROLLER, "bus/rejected")
 CONTROLLER_STATE = entity(CONTROLLER, STATE)
+
+PLANT_SAMPLE_COUNTER, PLANT_SAMPLE_SENT = (entity(PLANT, s) for s in PLANT_SAMPLE_SIGNALS)
+CONTROLLER_SAMPLE_COUNTER, CONTROLLER_SAMPLE_TAKEN, CONTROLLER_SAMPLE_FRESH = (
+    entity(CONTROLLER, s) for s in CONTROLLER_SAMPLE_SIGNALS)
+PLANT_ORIGIN = entity(PLANT, ORIGIN_SIGNAL)
+CONTROLLER_ORIGIN = entity(CONTROLLER, ORIGIN_SIGNAL)
 
 PLANT_ENTITIES: tuple[str, ...] = tuple(entity(PLANT, s) for s in PLANT_SIGNALS)
 CONTROLLER_ENTITIES: tuple[str, ...] = tuple(entity(CONTROLLER, s) for s in CONTROLLER_SIGNALS)
@@ -144,11 +170,15 @@ def series_style(entity_path: str) -> tuple[str, tuple[int, int, int] | None]:
 
 
 def _series(name: str, *entities: str) -> rrb.TimeSeriesView:
+    import rerun.blueprint as rrb
+
     return rrb.TimeSeriesView(origin="/", contents=list(entities), name=name)
 
 
 def default_blueprint() -> rrb.Blueprint:
     """The layout every recording of this project opens with."""
+    import rerun.blueprint as rrb  # only where a recording is made: importing Rerun takes 0.3 to 0.5 s
+
     paper = rrb.Vertical(
         _series("Tracking: x and x_d [m]", PLANT_X, CONTROLLER_X_D),
         _series("Control voltage u [V]", CONTROLLER_U, PLANT_U_APPLIED),

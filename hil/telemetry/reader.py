@@ -12,13 +12,15 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
 
 from ..errors import HilError
 from .blueprint import SIM_TIMELINE, WALL_TIMELINE
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 _SCALARS = "Scalars:scalars"
 _TEXT = "TextLog:text"
@@ -58,6 +60,8 @@ def read_recording(path: str | Path, *, recording_id: str | None = None) -> Reco
 
     A file holding several recordings is refused unless ``recording_id`` picks one.
     """
+    import pyarrow as pa
+    import pyarrow.compute as pc
     from rerun.chunk import RrdReader
 
     path = Path(path)
@@ -150,4 +154,6 @@ def read_recording(path: str | Path, *, recording_id: str | None = None) -> Reco
 
 
 def _as_int64(col: pa.Array | pa.ChunkedArray) -> np.ndarray:
+    import pyarrow as pa
+
     return np.asarray(col.cast(pa.int64()).to_numpy(zero_copy_only=False), dtype=np.int64)

@@ -80,9 +80,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rerun as rr
 
 from ..errors import HilError
+from ..lazy import lazy_import
 from ..timing import IdleWindow, background_threads_idle
 from .ab import ABWindows
 from .blueprint import APP_ID, SIM_TIMELINE, STATE, WALL_TIMELINE, default_blueprint, entity, series_style
@@ -100,6 +100,8 @@ from .sinks import (
     url_is_listening,
     viewer_argv,
 )
+
+rr = lazy_import("rerun")  # imported when telemetry is first used, not with this module
 
 Notify = Callable[[str], None]
 

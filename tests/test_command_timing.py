@@ -249,3 +249,15 @@ def test_a_host_stall_alone_never_trips_the_watchdog():
         wd.stepped(True)
         t += H
     assert wd.close_at(t, t + H, None) == pytest.approx(t)  # the 4th step the plant ran: 5 ms of its own
+
+
+def test_after_a_stall_the_controller_gets_half_a_window_whatever_came_before():
+    """3 steps ran after the last command, then a stall: the steps before it do not count."""
+    wd = CommandWatchdog(10e-3, H)
+    wd.commanded(0.0)
+    t = 0.0
+    for ran in [True] * 3 + [False] * 40 + [True] * 3:
+        assert wd.close_at(t, t + H, None) is None
+        wd.stepped(ran)
+        t += H
+    assert wd.close_at(t, t + H, None) == pytest.approx(t)

@@ -53,15 +53,6 @@ REJECT_REASONS = ("error_frame", "remote_frame", "extended_id", "fd_frame", "unk
 REFERENCE_S = 20.0
 
 
-@pytest.fixture(scope="module")
-def lockstep_reference(tmp_path_factory):
-    """A 20 s lockstep demo: the reference the real-time runs are compared with."""
-    d = tmp_path_factory.mktemp("lockstep20")
-    run = run_hil(["demo", "--lockstep", "--duration", REFERENCE_S, "--export", d / "ref.csv", *RERUN_OFF], timeout=180)
-    assert run.returncode == 0, run
-    return read_csv(d / "ref.csv")
-
-
 # ---------------------------------------------------------------------------------------- 1
 
 
@@ -114,16 +105,28 @@ def _bad_host_phase(plant_report: dict) -> bool:
     return False
 
 
-def _tracking_ratio(run, tmp_path, lockstep_reference) -> float:
-    """RMS of a real-time ``run`` over the lockstep one; run once more after a bad host phase."""
+def _tracking_ratio(run, tmp_path, lockstep_reference) -> tuple[float, dict]:
+    """RMS of a real-time ``run`` over the lockstep one, and the plant's report; run once more
+    after a bad host phase."""
     ratio, plant = run(tmp_path / "1", lockstep_reference)
-    if ratio > 1.5 and _bad_host_phase(plant):
+    if abs(ratio - 1) > 0.05 and _bad_host_phase(plant):
         ratio, plant = run(tmp_path / "2", lockstep_reference)
-    return ratio
+    return ratio, plant
 
 
 def test_realtime_demo_tracks_like_lockstep_and_loses_no_frame(tmp_path, lockstep_reference):
-    assert _tracking_ratio(_realtime_run, tmp_path, lockstep_reference) <= 1.5
+    ratio, plant = _tracking_ratio(_realtime_run, tmp_path, lockstep_reference)
+    assert abs(ratio - 1) <= 0.05
+    # and as lockstep with the run's own median latency as its transport delay
+    p50_ms = plant["latency_s"]["p50"] * 1e3
+    run = run_hil(["demo", "--lockstep", "--latency", p50_ms, "--duration", REFERENCE_S, "--export",
+                   tmp_path / "delayed.csv", *RERUN_OFF], timeout=180)
+    assert run.returncode == 0, run
+    rms_rt = rms_error(read_csv(tmp_path / ("2" if (tmp_path / "2").exists() else "1") / "rt.csv"), 5.0, REFERENCE_S)
+    rms_delayed = rms_error(read_csv(tmp_path / "delayed.csv"), 5.0, REFERENCE_S)
+    print(f"lockstep at the run's median latency {p50_ms:.3f} ms: RMS 5..20 s {rms_delayed * 1e3:.4f} mm, "
+          f"real time {rms_rt * 1e3:.4f} mm")
+    assert rms_rt == pytest.approx(rms_delayed, rel=0.05)
 
 
 def _realtime_run(tmp_path, lockstep_reference):
@@ -234,7 +237,8 @@ def _receive_until(bus, capture, t_end):
 
 
 def test_injected_frames_are_counted_per_reason_and_do_not_disturb_the_loop(tmp_path, lockstep_reference):
-    assert _tracking_ratio(_injection_run, tmp_path, lockstep_reference) <= 1.5
+    ratio, _ = _tracking_ratio(_injection_run, tmp_path, lockstep_reference)
+    assert abs(ratio - 1) <= 0.05
 
 
 def _injection_run(tmp_path, lockstep_reference):

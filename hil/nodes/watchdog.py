@@ -2,9 +2,10 @@
 
 It trips ``window_s`` after the last command took effect, at that instant inside the plant step
 (the step is split there, see :class:`hil.plant.timed.TimedValve`), unless a command comes first.
-A host stall alone never trips it: at least half of the silence must be steps the plant ran
-(the whole host stalls, so the controller could not answer during the steps the plant skipped;
-the voltage is held through them). A command that takes effect brings the valve back.
+A host stall alone never trips it: after the plant skipped steps in a stall, it waits for half a
+window of steps it ran before the valve may close (the whole host stalls, so the controller could
+not answer during the skipped steps, and may resume after the plant; the voltage is held through
+them). A command that takes effect brings the valve back.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ class CommandWatchdog:
         self.window = window_s
         self.h = step_s
         self.last: float | None = None  # when the last command took effect
-        self.ran_since = 0  # steps the plant ran (not skipped in a stall) since then
+        self.ran_since = 0  # steps the plant ran since then and since the last stall
         self.skipped_since = 0
         self.tripped = False
         self.trips: list[dict] = []
@@ -32,7 +33,7 @@ class CommandWatchdog:
         if due >= t1 or (first_command is not None and first_command <= due):
             return None
         if (self.ran_since + 1) * self.h < 0.5 * self.window:  # this step included
-            return None  # the silence is mostly a host stall
+            return None  # a host stall just ended: the controller gets half a window to answer
         return max(due, t0)
 
     def stepped(self, ran: bool) -> None:
@@ -41,6 +42,7 @@ class CommandWatchdog:
             self.ran_since += 1
         else:
             self.skipped_since += 1
+            self.ran_since = 0
 
     def trip(self, t: float) -> None:
         self.tripped = True

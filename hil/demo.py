@@ -55,6 +55,7 @@ class DemoOptions:
     compensation: bool = True
     busy_poll: bool = True  # the nodes spin briefly on the bus while waiting for a reply
     realtime_priority: bool = False
+    pin: bool = False  # each node's loop on a CPU of its own (the first two this process may use)
     can_log: Path | None = None
     telemetry_args: list[str] = field(default_factory=list)
     extra_plant_args: list[str] = field(default_factory=list)
@@ -124,10 +125,20 @@ def _node_command(kind: str, opts: DemoOptions, run_dir: Path) -> list[str]:
     cmd.append("--busy-poll" if opts.busy_poll else "--no-busy-poll")
     if opts.realtime_priority:
         cmd.append("--realtime-priority")
+    if opts.pin:
+        cmd += ["--cpu", str(pin_cpus()[NODES.index(kind)])]
     if kind == "controller" and not opts.compensation:
         cmd.append("--no-compensation")
     cmd += opts.extra_plant_args if kind == "plant" else opts.extra_controller_args
     return cmd
+
+
+def pin_cpus() -> list[int]:
+    """The CPUs ``--pin`` gives the controller and the plant: the first two this process may use."""
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if len(cpus) < 2:
+        raise HilError(f"--pin needs two CPUs, and this process may use {len(cpus) or 'an unknown number of'}")
+    return cpus[:2]
 
 
 def _stop(procs: dict[str, subprocess.Popen], sig=signal.SIGTERM) -> None:
@@ -199,6 +210,8 @@ def run_demo(opts: DemoOptions) -> DemoResult:
     if opts.bus.interface == "virtual":
         raise BusConfigError("the virtual bus does not cross processes, and hil demo runs two: use the default "
                              "udp_multicast bus, or socketcan:vcan0")
+    if opts.pin:
+        pin_cpus()  # refused before anything starts
     bus = with_fresh_port(opts.bus)  # a channel of its own: two runs on one host never hear each other
     opts.bus = bus
     own_dir = opts.run_dir is None

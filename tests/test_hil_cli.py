@@ -146,3 +146,16 @@ def test_demo_refuses_bad_buses(spec, expected):
         assert "udp_multicast" in run.stderr and "socketcan" in run.stderr and "virtual" in run.stderr
     if spec.startswith("udp_multicast"):
         assert "--allow-network" in run.stderr
+
+
+def test_a_cpu_the_node_may_not_use_is_a_clear_error():
+    run = run_hil(["plant", "--duration", 1, "--cpu", 4096, *RERUN_OFF], timeout=60)
+    assert run.returncode == 1, run
+    assert run.stderr.startswith("error: --cpu 4096: cannot run the loop there") and "Traceback" not in run.stderr
+
+
+def test_latency_model_outside_lockstep_is_refused():
+    for cmd in (["plant"], ["demo"]):
+        run = run_hil([*cmd, "--duration", 1, "--latency", 2, *RERUN_OFF], timeout=60)
+        assert run.returncode == 1, run
+        assert "error: --latency models the delay in lockstep" in run.stderr, run

@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..bus.config import add_bus_arguments
-from ..nodes.controller import TRIGGERS, ControllerNode, ControllerNodeConfig
+from ..nodes.controller import ControllerNode, ControllerNodeConfig
 from ..nodes.runner import add_node_arguments, common_config, run_node
+from ..nodes.timing_models import TRIGGERS
 from ..scenario import load_scenario
 from ..telemetry import add_telemetry_arguments
 from .common import add_scenario_argument, at_least_one, milliseconds
@@ -18,9 +19,12 @@ def add_trigger_arguments(p) -> None:
                    help="sample: run the law when every second sensor frame arrives (synchronised to the bus, "
                         "the default); timer: on a 400 Hz timer of its own, with the newest sample")
     p.add_argument("--max-sample-age", type=milliseconds, default=None, metavar="MS",
-                   help="timer: a period uses the newest sample only if it arrived at most MS before the period "
-                        "began; sample: a period whose trigger frame is MS overdue runs without it. Otherwise the "
-                        "period holds the last sample and counts as stale (default: one sensor cycle + 0.25 ms)")
+                   help="a period uses the newest sample only if it arrived at most MS before the period began "
+                        "(timer) or before the law runs (sample); otherwise it holds the last sample and counts as "
+                        "stale (default: one sensor cycle + 0.25 ms)")
+    p.add_argument("--trigger-timeout", type=milliseconds, default=0.5e-3, metavar="MS",
+                   help="sample: a period whose trigger frame is MS overdue runs with the held sample, so the "
+                        "valve still gets its command on time (default 0.5)")
 
 
 def add_subparser(subparsers) -> None:
@@ -44,7 +48,7 @@ def add_subparser(subparsers) -> None:
 
 
 def controller_timing_config(args) -> dict:
-    return dict(trigger=args.trigger, max_sample_age_s=args.max_sample_age)
+    return dict(trigger=args.trigger, max_sample_age_s=args.max_sample_age, trigger_timeout_s=args.trigger_timeout)
 
 
 def run(args) -> int:

@@ -33,6 +33,9 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--can-log", type=Path, metavar="PATH",
                    help="record every frame on the bus; format from the extension (.blf, .asc, .log, .csv)")
     p.add_argument("--realtime-priority", action="store_true", help="try SCHED_FIFO in both nodes (when permitted)")
+    p.add_argument("--pin", action="store_true",
+                   help="run each node's loop on a CPU of its own (the first two this process may use): measured "
+                        "here, it lowers the real-time latency (see the README)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write the paper's four panels as PNG")
     p.add_argument("--report-dir", type=Path, metavar="DIR",
                    help="keep both nodes' reports and records here (plant.json, controller.json, plant.npz, "
@@ -188,13 +191,14 @@ def run(args) -> int:
     plant_args = ["--latency", repr(args.latency * 1e3), "--miss-tolerance", repr(args.miss_tolerance * 1e3)]
     if args.latency_budget is not None:
         plant_args += ["--latency-budget", repr(args.latency_budget * 1e3)]
-    controller_args = ["--trigger", args.trigger]
+    controller_args = ["--trigger", args.trigger, "--trigger-timeout", repr(args.trigger_timeout * 1e3)]
     if args.max_sample_age is not None:
         controller_args += ["--max-sample-age", repr(args.max_sample_age * 1e3)]
     with TelemetrySession.for_parent(args.rerun, ab_period_s=args.rerun_ab) as session:
         opts = DemoOptions(scenario=scenario, scenario_ref=args.scenario, duration_s=duration, bus=bus,
                            allow_network=args.allow_network, lockstep=args.lockstep,
                            compensation=not args.no_compensation, realtime_priority=args.realtime_priority,
+                           pin=args.pin,
                            can_log=args.can_log, telemetry_args=session.child_args(),
                            run_dir=args.report_dir, extra_plant_args=plant_args,
                            extra_controller_args=controller_args)

@@ -105,6 +105,16 @@ def thread_cpu_s() -> dict[str, float]:
     return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
+def pin_loop(cpu: int) -> None:
+    """Run the calling thread (the node's loop) on CPU ``cpu`` only; the node's other threads
+    (telemetry, Rerun's) keep every CPU."""
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except (AttributeError, OSError, ValueError) as exc:
+        allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        raise HilError(f"--cpu {cpu}: cannot run the loop there ({exc}); this process may use CPUs {allowed}") from None
+
+
 def common_config(args, scenario) -> dict:
     """The node-config fields both nodes take from the shared command-line options."""
     return dict(scenario=scenario, duration_s=args.duration or scenario.spec.run.duration_s,
@@ -141,6 +151,8 @@ def run_node(kind: str, args, make_node) -> int:
         gc.freeze()
         if args.realtime_priority:
             try_realtime_priority()
+        if args.cpu is not None:
+            pin_loop(args.cpu)
         if args.sync_stdin:
             node.cfg = type(node.cfg)(**{**node.cfg.__dict__, "start_at": _read_start()})
         node.run()
@@ -180,6 +192,8 @@ def add_node_arguments(p) -> None:
                         "before integrating on (deterministic, as fast as the bus allows)")
     p.add_argument("--realtime-priority", action="store_true",
                    help="try SCHED_FIFO for the loop (when permitted; never required)")
+    p.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="run the node's loop on CPU N only (its other threads keep every CPU)")
     p.add_argument("--busy-poll", action=argparse.BooleanOptionalAction, default=True,
                    help="lockstep: while waiting for the other node's frame, spin on the bus for up to 0.3 ms "
                         "before sleeping in select: a reply that comes quickly is taken at once instead of after "

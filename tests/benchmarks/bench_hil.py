@@ -33,14 +33,15 @@ def cpu(rep: dict) -> float:
     return rep["cpu_s"]["user"] + rep["cpu_s"]["system"]
 
 
-def realtime_run(args, run: int, trigger: str, rehearse: bool) -> dict:
+def realtime_run(args, run: int, trigger: str, rehearse: bool, pin: bool) -> dict:
     """One real-time demo; prints its figures, returns the main ones."""
     flag = [] if rehearse else ["--no-rehearse"]
-    rep = demo(args.realtime_s, False, args.fifo, plant_args=flag, controller_args=["--trigger", trigger, *flag])
+    rep = demo(args.realtime_s, False, args.fifo, plant_args=flag, controller_args=["--trigger", trigger, *flag],
+               pin=pin)
     p, c = rep["plant"], rep["controller"]
     periods = p["control_periods"]
     lat, age, jit = p["latency_s"], c["sample_age_s"], p["command_interval_jitter_s"]
-    label = f"{trigger}-triggered" + ("" if rehearse else ", no rehearsal")
+    label = f"{trigger}-triggered" + ("" if rehearse else ", no rehearsal") + (", pinned" if pin else "")
     print(f"real time {args.realtime_s:g} s, run {run + 1} ({label}{', SCHED_FIFO' if args.fifo else ''}):")
     print(f"  deadline misses {p['deadline_misses']} of {periods} ({p['deadline_miss_percent']:.3f} %), "
           f"{p['deadline_misses_in_stalls']} in host stalls of the plant (steps skipped {p['skipped_steps']})")
@@ -50,19 +51,22 @@ def realtime_run(args, run: int, trigger: str, rehearse: bool) -> dict:
     print(f"  CPU: plant {cpu(p):.1f} s, controller {cpu(c):.1f} s; work per step p50 plant {us(p['work_s']['p50'])}, "
           f"controller {us(c['work_s']['p50'])}; controller stale periods {c['stale_periods']}, "
           f"skipped {c['skipped_periods']}, overruns {c['loop_overruns']}")
-    return {"trigger": trigger, "rehearse": rehearse, "deadline_miss_percent": p["deadline_miss_percent"],
+    return {"trigger": trigger, "rehearse": rehearse, "pin": pin, "deadline_miss_percent": p["deadline_miss_percent"],
             "deadline_misses": p["deadline_misses"], "in_stalls": p["deadline_misses_in_stalls"],
+            "control_periods": periods,
             "latency_p50_s": lat["p50"], "latency_p99_s": lat["p99"], "latency_max_s": lat["max"],
             "sample_age_p50_s": age["p50"], "plant_cpu_s": cpu(p), "controller_cpu_s": cpu(c)}
 
 
 def summarize(runs: list[dict]) -> None:
-    for (trigger, rehearse), group in itertools.groupby(sorted(runs, key=lambda r: (r["trigger"], r["rehearse"])),
-                                                        key=lambda r: (r["trigger"], r["rehearse"])):
+    key = lambda r: (r["trigger"], r["rehearse"], r["pin"])  # noqa: E731
+    for (trigger, rehearse, pin), group in itertools.groupby(sorted(runs, key=key), key=key):
         g = list(group)
         pct = [r["deadline_miss_percent"] for r in g]
-        print(f"{trigger}-triggered{'' if rehearse else ', no rehearsal'}, {len(g)} runs: misses median "
-              f"{median(pct):.3f} % ({min(pct):.3f} to {max(pct):.3f} %), latency p50 median "
+        outside = [100 * (r["deadline_misses"] - r["in_stalls"]) / r["control_periods"] for r in g]
+        print(f"{trigger}-triggered{'' if rehearse else ', no rehearsal'}{', pinned' if pin else ''}, {len(g)} runs: "
+              f"misses median {median(pct):.3f} % ({min(pct):.3f} to {max(pct):.3f} %; outside host stalls median "
+              f"{median(outside):.3f} %), latency p50 median "
               f"{us(median([r['latency_p50_s'] for r in g]))}, p99 median {us(median([r['latency_p99_s'] for r in g]))}"
               f" ({us(min(r['latency_p99_s'] for r in g))} to {us(max(r['latency_p99_s'] for r in g))}), plant CPU "
               f"median {median([r['plant_cpu_s'] for r in g]):.1f} s, controller "
@@ -83,6 +87,7 @@ def main() -> None:
     ap.add_argument("--realtime-runs", type=int, default=2, help="real-time runs of each kind, alternating")
     ap.add_argument("--trigger", choices=("sample", "timer", "both"), default="both")
     ap.add_argument("--rehearsal-ab", action="store_true", help="alternate runs with the rehearsal on and off")
+    ap.add_argument("--pin-ab", action="store_true", help="alternate runs pinned (hil demo --pin) and not")
     ap.add_argument("--lockstep-s", type=float, default=130.0)
     ap.add_argument("--lockstep-runs", type=int, default=3)
     ap.add_argument("--rtt-n", type=int, default=4000)
@@ -93,8 +98,9 @@ def main() -> None:
 
     triggers = ("sample", "timer") if args.trigger == "both" else (args.trigger,)
     rehearsals = (True, False) if args.rehearsal_ab else (True,)
-    kinds = [(t, r) for t in triggers for r in rehearsals]
-    runs = [realtime_run(args, i, t, r) for i, (t, r) in enumerate(kinds * args.realtime_runs)]
+    pins = (False, True) if args.pin_ab else (False,)
+    kinds = [(t, r, p) for t in triggers for r in rehearsals for p in pins]
+    runs = [realtime_run(args, i, t, r, p) for i, (t, r, p) in enumerate(kinds * args.realtime_runs)]
     if runs:
         summarize(runs)
     result["realtime"] = runs

@@ -20,17 +20,18 @@ from hil.telemetry import TelemetrySession  # noqa: E402
 
 
 def demo(duration: float, lockstep: bool, fifo: bool, telemetry: bool = False, ab_s: float | None = None,
-         sink: str = "save", plant_args: list[str] = (), controller_args: list[str] = ()) -> dict:
+         sink: str = "save", plant_args: list[str] = (), controller_args: list[str] = (), pin: bool = False) -> dict:
     """One `hil demo`; its node reports. With ``telemetry``, to ``sink``: ``save`` as `hil demo
     --rerun save=` does (each node writes a part, merged after the run), ``serve`` to a gRPC server
     and web viewer on 127.0.0.1 that no browser watches; ``ab_s``: telemetry in alternate windows
-    (--rerun-ab). ``plant_args``, ``controller_args``: node options (``--trigger timer``, ...)."""
+    (--rerun-ab). ``plant_args``, ``controller_args``: node options (``--trigger timer``, ...);
+    ``pin``: each node's loop on a CPU of its own (`hil demo --pin`)."""
     scenario = load_scenario("paper-constant")
     with tempfile.TemporaryDirectory() as d:
         sinks = ([f"save={d}/run.rrd"] if sink == "save" else [sink]) if telemetry else ["off"]
         with TelemetrySession.for_parent(sinks, ab_period_s=ab_s, notify=lambda m: None) as session:
             opts = DemoOptions(scenario=scenario, scenario_ref="paper-constant", duration_s=duration,
-                               bus=parse_bus_spec(None), lockstep=lockstep, realtime_priority=fifo,
+                               bus=parse_bus_spec(None), lockstep=lockstep, realtime_priority=fifo, pin=pin,
                                telemetry_args=session.child_args(), run_dir=Path(d),
                                extra_plant_args=list(plant_args), extra_controller_args=list(controller_args))
             res = run_demo(opts)

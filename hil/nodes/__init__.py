@@ -1,6 +1,11 @@
 """The two CAN nodes of a HIL run, each a thin shell of I/O around logic that does none.
 
-    hil.nodes.port        the node's view of the bus: DBC codec, counted rejections, bus load
-    hil.nodes.plant       the plant emulator node (physics from hil.plant)
-    hil.nodes.controller  the controller firmware node (application from firmware_sim.app)
+    hil.nodes.base            what both nodes share: state, heartbeat, run and stop, report, pacer
+    hil.nodes.port            the node's view of the bus: DBC codec, counted rejections, bus load
+    hil.nodes.plant           the plant emulator node (physics from hil.plant, timed valve commands)
+    hil.nodes.command_timing  what the plant measures of the commands: misses, latency, intervals
+    hil.nodes.watchdog        the plant's command watchdog
+    hil.nodes.controller      the controller firmware node (application from firmware_sim.app)
+    hil.nodes.timing_models   its two real-time timing models: sample-triggered and timer-triggered
+    hil.nodes.runner          the process shell of `hil plant` and `hil controller`
 """

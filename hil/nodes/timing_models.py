@@ -26,6 +26,16 @@ SAMPLE_SPIN_S = 0.3e-3
 
 
 class TimingModels:
+    def _period(self, t_ref: float, sample: tuple | None, woke: float, next_due: float) -> None:
+        """One real-time period from its wake-up: the law, its work, an overrun past ``next_due``."""
+        self._control(t_ref, sample, woke)
+        work = self.clock() - woke
+        self.work.add(work)
+        if self.ab is not None:
+            self.ab.period(t_ref)
+            self.ab.worked(t_ref, work)
+        if self.clock() > next_due:
+            self.overruns += 1
     def _run_realtime(self) -> None:
         if self.cfg.trigger == "timer":
             self._run_timer()
@@ -38,7 +48,6 @@ class TimingModels:
         pacer = self._start_pacer(T, start, self._rehearsal(drain=True) if cfg.rehearse else None)
         give_up = start + cfg.start_wait_s
         tick0 = None
-        ab = self.ab
         while True:
             skipped = pacer.wait()
             woke = clock()
@@ -57,14 +66,7 @@ class TimingModels:
             t_ref = (pacer.tick - tick0) * T
             if self._done(t_ref):
                 break
-            self._control(t_ref, sample, woke)
-            work = clock() - woke
-            self.work.add(work)
-            if ab is not None:
-                ab.period(t_ref)
-                ab.worked(t_ref, work)
-            if clock() > pacer.deadline(pacer.tick + 1):
-                self.overruns += 1
+            self._period(t_ref, sample, woke, pacer.deadline(pacer.tick + 1))
 
     def _run_sample_triggered(self) -> None:
         cfg, clock, T = self.cfg, self.clock, self.T
@@ -73,7 +75,6 @@ class TimingModels:
         give_up = clock() + cfg.start_wait_s
         timeout = cfg.trigger_timeout_s
         expected = None  # when the next trigger frame is due
-        ab = self.ab
         while True:
             if expected is None:
                 got = self.port.heartbeat_until(self._heartbeat, self._handle, give_up - clock(),
@@ -107,14 +108,7 @@ class TimingModels:
                 continue  # an old frame: wait for the next
             if self._done(t_ref):
                 break
-            self._control(t_ref, sample, woke)
-            work = clock() - woke
-            self.work.add(work)
-            if ab is not None:
-                ab.period(t_ref)
-                ab.worked(t_ref, work)
-            if clock() > expected:
-                self.overruns += 1
+            self._period(t_ref, sample, woke, expected)
 
     def _wait_trigger(self, expected: float, deadline: float, warm) -> bool:
         """Receive until a trigger frame or ``deadline``: asleep in select (an idle window for

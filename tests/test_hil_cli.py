@@ -104,6 +104,19 @@ def test_lockstep_plant_alone_fails_clearly():
     assert "Traceback" not in run.stderr
 
 
+@pytest.mark.parametrize("trigger", ["sample", "timer"])
+def test_real_time_controller_without_a_plant_fails_clearly_and_reports(trigger, tmp_path):
+    """Real hardware that never answers: the firmware waits five reply timeouts for a first sample."""
+    report = tmp_path / "c.json"
+    run = run_hil(["controller", "--trigger", trigger, "--reply-timeout", 0.2, "--duration", 1, "--report", report,
+                   *bus_args(fresh_port()), *RERUN_OFF], timeout=60)
+    assert run.returncode == 1, run
+    assert run.stderr.startswith("error: controller: no sensor frame within 1 s"), run
+    assert "Traceback" not in run.stderr
+    rep = json.loads(report.read_text())
+    assert rep["state"] == "Stopped" and rep["steps"] == 0 and rep["exit_status"] == 1
+
+
 @pytest.mark.parametrize("first", ["plant", "controller"])
 def test_lockstep_nodes_started_by_hand_in_either_order(first, tmp_path):
     """Without hil demo's start signal: the plant sends its first sample only once it hears the

@@ -45,6 +45,12 @@ def bus_args(port: int) -> list[str]:
     return ["--bus", f"{UDP_MULTICAST}:{INTERFACE_LOCAL_GROUP}", "--bus-option", f"port={port}"]
 
 
+def default_signals() -> None:
+    """In a child before exec: SIGINT as a terminal would deliver it, whatever this suite inherited
+    (a shell that starts the suite in the background hands it SIGINT ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def kill_group(proc: subprocess.Popen) -> None:
     """SIGKILL the process group of ``proc`` (its session leader) unless ``proc`` has been reaped.
 
@@ -75,7 +81,7 @@ def run_hil(args, timeout: float) -> Run:
     cmd = [*HIL, *map(str, args)]
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(),
-                            cwd=ROOT, start_new_session=True)
+                            cwd=ROOT, start_new_session=True, preexec_fn=default_signals)
     try:
         out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -88,10 +94,12 @@ def run_hil(args, timeout: float) -> Run:
     return Run(cmd, proc.returncode, out, err, time.monotonic() - t0)
 
 
-def start_hil(args, stdout, stderr) -> subprocess.Popen:
-    """Start ``hil ARGS`` in its own session, output to the given files."""
+def start_hil(args, stdout, stderr, sigint_ignored: bool = False) -> subprocess.Popen:
+    """Start ``hil ARGS`` in its own session, output to the given files; ``sigint_ignored``: as a
+    non-interactive shell starts a background job, with SIGINT ignored."""
+    setup = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else default_signals
     return subprocess.Popen([*HIL, *map(str, args)], stdin=subprocess.DEVNULL, stdout=stdout, stderr=stderr,
-                            env=env(), cwd=ROOT, start_new_session=True)
+                            env=env(), cwd=ROOT, start_new_session=True, preexec_fn=setup)
 
 
 class Node:
@@ -107,7 +115,7 @@ class Node:
             [*HIL, kind, "--duration", str(duration), *bus_args(port), "--report", str(self.report_path),
              "--record", str(self.record_path), "--sync-stdin", *RERUN_OFF, *map(str, extra)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, text=True, env=env(), cwd=ROOT,
-            start_new_session=True)
+            start_new_session=True, preexec_fn=default_signals)
 
     @property
     def pid(self) -> int:
@@ -333,7 +341,7 @@ def child_pids(ppid: int) -> dict[int, str]:
     return result
 
 
-__all__ = ["ROOT", "DBC", "HIL", "RERUN_OFF", "env", "bus_config", "bus_args", "fresh_port", "open_bus",
+__all__ = ["ROOT", "DBC", "HIL", "RERUN_OFF", "env", "default_signals", "bus_config", "bus_args", "fresh_port", "open_bus",
            "kill_group", "run_hil", "start_hil", "Node", "start_pair", "sleep_until", "read_csv", "rms_error",
            "load_reports", "codec_counts", "demo_port", "drain", "next_frame", "Capture", "silences", "BusPauses",
            "pid_alive", "child_pids"]

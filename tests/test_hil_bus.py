@@ -24,6 +24,7 @@ from helpers_hil import (
     BusPauses,
     bus_args,
     bus_config,
+    default_signals,
     demo_port,
     drain,
     env,
@@ -416,7 +417,7 @@ def test_can_logger_and_can_log_capture_decode_with_the_dbc(tmp_path):
         logger = subprocess.Popen(
             [sys.executable, "-m", "can.logger", "-i", "udp_multicast", "-c", INTERFACE_LOCAL_GROUP,
              "--bus-kwargs", f"port={port}", "fd=False", "-f", str(capture)],
-            stdout=log_out, stderr=subprocess.STDOUT, env=env(), start_new_session=True)
+            stdout=log_out, stderr=subprocess.STDOUT, env=env(), start_new_session=True, preexec_fn=default_signals)
     try:
         deadline = time.monotonic() + 60
         while "Connected to" not in (tmp_path / "logger.out").read_text():

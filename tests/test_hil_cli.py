@@ -29,13 +29,14 @@ pytestmark = pytest.mark.bus
 VC, PS = Codec("Plant").frame_id("ValveCommand"), Codec("Plant").frame_id("PlantSensors")
 
 
-def _start_running_demo(tmp_path, extra=()):
+def _start_running_demo(tmp_path, extra=(), sigint_ignored=False):
     """A 60 s real-time demo, in its own session; returns (process, {pid: args} of its nodes) once
     both nodes are running (their frames are on the bus)."""
     port = fresh_port()
     bus = open_bus(bus_config(port))
     with open(tmp_path / "demo.out", "w") as out, open(tmp_path / "demo.err", "w") as err:
-        demo = start_hil(["demo", "--duration", 60, *bus_args(port), *RERUN_OFF, *extra], out, err)
+        demo = start_hil(["demo", "--duration", 60, *bus_args(port), *RERUN_OFF, *extra], out, err,
+                         sigint_ignored=sigint_ignored)
     try:
         seen: list = []
         next_frame(bus, PS, seen, timeout=60)
@@ -58,8 +59,11 @@ def _wait_gone(pids, timeout):
     return [p for p in pids if pid_alive(p)]
 
 
-def test_ctrl_c_stops_demo_and_both_nodes(tmp_path):
-    demo, nodes = _start_running_demo(tmp_path)
+@pytest.mark.parametrize("inherited", ["default", "ignored"])
+def test_ctrl_c_stops_demo_and_both_nodes(tmp_path, inherited):
+    """Also when the demo was started with SIGINT ignored, as a background job of a script is: the
+    parent and its nodes treat SIGINT alike, and the user sees one clear last line."""
+    demo, nodes = _start_running_demo(tmp_path, sigint_ignored=inherited == "ignored")
     try:
         t0 = time.monotonic()
         os.killpg(demo.pid, signal.SIGINT)  # as the terminal does: the whole foreground group

@@ -341,7 +341,33 @@ def child_pids(ppid: int) -> dict[int, str]:
     return result
 
 
-__all__ = ["ROOT", "DBC", "HIL", "RERUN_OFF", "env", "default_signals", "bus_config", "bus_args", "fresh_port",
-           "open_bus", "kill_group", "run_hil", "start_hil", "Node", "start_pair", "sleep_until", "read_csv", "rms_error",
-           "load_reports", "codec_counts", "demo_port", "drain", "next_frame", "Capture", "silences", "BusPauses",
-           "pid_alive", "child_pids"]
+__all__ = [
+    "ROOT",
+    "DBC",
+    "HIL",
+    "RERUN_OFF",
+    "env",
+    "default_signals",
+    "bus_config",
+    "bus_args",
+    "fresh_port",
+    "open_bus",
+    "kill_group",
+    "run_hil",
+    "start_hil",
+    "Node",
+    "start_pair",
+    "sleep_until",
+    "read_csv",
+    "rms_error",
+    "load_reports",
+    "codec_counts",
+    "demo_port",
+    "drain",
+    "next_frame",
+    "Capture",
+    "silences",
+    "BusPauses",
+    "pid_alive",
+    "child_pids",
+]

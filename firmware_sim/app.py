@@ -7,9 +7,11 @@ the returned command on the bus. The shell owns the clock and the bus; this clas
 controller decides.
 
 Node states follow the DBC's NodeState value table: Booting until the first valid sensor sample,
-Running, FailSafe while sensor samples are stale (none for ``stale_after_periods`` control periods):
-the output is then the defined fail-safe voltage and the adaptation is frozen, so stale data never
-trains the estimator. Fresh samples bring it back to Running.
+Running, FailSafe while sensor samples are stale (none for ``stale_after_periods`` control periods),
+Fault while the sensor's signals disagree with each other (:mod:`firmware_sim.plausibility`: a
+stuck sensor, which E2E cannot see). In FailSafe and Fault the output is the defined fail-safe
+voltage and the adaptation is frozen, so bad data never trains the estimator. Fresh, plausible
+samples bring it back to Running.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from . import plausibility
 from .control_law import ControllerParams, Diagnostics, Reference, Sensors, initial_state, step
 
 BOOTING, RUNNING, FAULT, FAILSAFE, STOPPED = "Booting", "Running", "Fault", "FailSafe", "Stopped"
@@ -28,6 +31,7 @@ class FirmwareConfig:
     trajectory: object  # has sample(t) -> (x_d, x_d', x_d'', x_d''')
     stale_after_periods: int = 4  # control periods without a fresh sensor sample before fail-safe
     failsafe_voltage_v: float = 0.0  # a closed valve holds the load
+    plausibility: plausibility.PlausibilityParams = plausibility.PlausibilityParams()
 
 
 class Command(NamedTuple):
@@ -45,14 +49,27 @@ class FirmwareApp:
         self.control_state = initial_state(config.params)
         self.stale_sensor_fault = False
         self.stale_events = 0  # transitions into fail-safe
+        self.plausibility = plausibility.INITIAL
         self._sample: Sensors | None = None
+        self._sample_t: float | None = None
         self._counter = 0
         self._fresh = False
         self._periods_without_sample = 0
 
-    def on_sensors(self, x: float, x_dot: float, x_ddot: float, counter: int) -> None:
-        """A valid sensor sample arrived (the shell has checked CRC, counter and range)."""
+    @property
+    def sensor_fault(self) -> bool:
+        """The sensor's signals disagree (a plausibility fault)."""
+        return self.plausibility.fault
+
+    @property
+    def plausibility_events(self) -> int:
+        return self.plausibility.trips
+
+    def on_sensors(self, x: float, x_dot: float, x_ddot: float, counter: int, t: float | None = None) -> None:
+        """A valid sensor sample arrived (the shell has checked CRC, counter and range); ``t``: when
+        it was taken, on the reference time scale (None: at the next period's time)."""
         self._sample = Sensors(x, x_dot, x_ddot)
+        self._sample_t = t
         self._counter = counter
         self._fresh = True
 
@@ -63,10 +80,16 @@ class FirmwareApp:
         if self._fresh:
             self._fresh = False
             self._periods_without_sample = 0
+            y = self._sample
+            self.plausibility = plausibility.check(cfg.plausibility, self.plausibility,
+                                                   t if self._sample_t is None else self._sample_t, y.x, y.x_dot,
+                                                   y.x_ddot)
+            if self.plausibility.fault:
+                self.state = FAULT
+                return Command(cfg.failsafe_voltage_v, self._counter, ref, None, None)
             if self.state != RUNNING:
                 self.state = RUNNING
                 self.stale_sensor_fault = False
-            y = self._sample
             u, self.control_state, diag = step(cfg.params, self.control_state, y, Reference(*ref))
             return Command(u, self._counter, ref, y, diag)
         self._periods_without_sample += 1

@@ -31,6 +31,8 @@ import can
 import numpy as np
 
 from .bus.config import BusConfig, open_bus, with_fresh_port
+from .bus.faults import FaultSpec
+from .demo_faults import ProcessFaults
 from .errors import BusConfigError, HilError
 from .join import join_records, plant_tracking_rms, reference_offset
 from .nodes.runner import NOW
@@ -60,6 +62,7 @@ class DemoOptions:
     telemetry_args: list[str] = field(default_factory=list)
     extra_plant_args: list[str] = field(default_factory=list)
     extra_controller_args: list[str] = field(default_factory=list)
+    process_faults: list[FaultSpec] = field(default_factory=list)  # kill, stop, restart (hil.demo_faults)
     run_dir: Path | None = None
 
 
@@ -75,6 +78,7 @@ class DemoResult:
     failures: list[str] = field(default_factory=list)
     interrupted: bool = False
     plant_tracking_rms_m: float | None = None  # the plant's own record at every step, over the record's span
+    process_faults: list[dict] = field(default_factory=list)  # what hil.demo_faults did, and when
 
     @property
     def ok(self) -> bool:
@@ -115,8 +119,9 @@ class _CanLogger:
         self.bus.shutdown()
 
 
-def _node_command(kind: str, opts: DemoOptions, run_dir: Path) -> list[str]:
-    cmd = [sys.executable, "-m", "hil", kind, "--scenario", opts.scenario_ref, "--duration", repr(opts.duration_s),
+def _node_command(kind: str, opts: DemoOptions, run_dir: Path, duration_s: float | None = None) -> list[str]:
+    duration_s = opts.duration_s if duration_s is None else duration_s
+    cmd = [sys.executable, "-m", "hil", kind, "--scenario", opts.scenario_ref, "--duration", repr(duration_s),
            *opts.bus.to_args(allow_network=opts.allow_network),
            "--report", str(run_dir / f"{kind}.json"), "--record", str(run_dir / f"{kind}.npz"),
            "--sync-stdin", "--parent-pid", str(os.getpid()), *opts.telemetry_args]
@@ -139,6 +144,32 @@ def pin_cpus() -> list[int]:
     if len(cpus) < 2:
         raise HilError(f"--pin needs two CPUs, and this process may use {len(cpus) or 'an unknown number of'}")
     return cpus[:2]
+
+
+def _spawn(cmd: list[str]) -> subprocess.Popen:
+    # A node starts with SIGINT and SIGTERM blocked and unblocks them once its handlers are in
+    # place: a Ctrl-C while it is still importing stops it cleanly, without a KeyboardInterrupt
+    # traceback (a signal that came meanwhile is delivered then). The block covers only the spawn
+    # in this thread; a Ctrl-C meanwhile is delivered right after it.
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, (signal.SIGINT, signal.SIGTERM))
+    try:
+        return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
+def _start(proc: subprocess.Popen) -> None:
+    proc.stdin.write(f"{NOW}\n")
+    proc.stdin.flush()
+
+
+def _respawn(kind: str, opts: DemoOptions, run_dir: Path, at_s: float) -> subprocess.Popen:
+    """A fresh node process for the rest of the run (``restart:NODE@T``)."""
+    proc = _spawn(_node_command(kind, opts, run_dir, duration_s=max(opts.duration_s - at_s, 0.1)))
+    if _wait_ready({kind: proc}, READY_TIMEOUT_S) is None:
+        threading.Thread(target=_forward, args=(kind, proc.stdout), daemon=True).start()
+        _start(proc)
+    return proc
 
 
 def _stop(procs: dict[str, subprocess.Popen], sig=signal.SIGTERM) -> None:
@@ -221,6 +252,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         for suffix in (".json", ".npz"):
             (run_dir / f"{kind}{suffix}").unlink(missing_ok=True)
     procs: dict[str, subprocess.Popen] = {}
+    faults = ProcessFaults(opts.process_faults)
     logger = None
     failures: list[str] = []
     interrupted = False
@@ -232,13 +264,8 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         # in place: a Ctrl-C while they are still importing stops them cleanly, without a
         # KeyboardInterrupt traceback (a signal that came meanwhile is delivered then). The block
         # covers only the spawn in this thread; a Ctrl-C meanwhile is delivered right after it.
-        mask = signal.pthread_sigmask(signal.SIG_BLOCK, (signal.SIGINT, signal.SIGTERM))
-        try:
-            for kind in NODES:
-                procs[kind] = subprocess.Popen(_node_command(kind, opts, run_dir), stdin=subprocess.PIPE,
-                                               stdout=subprocess.PIPE, text=True, bufsize=1)
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        for kind in NODES:
+            procs[kind] = _spawn(_node_command(kind, opts, run_dir))
         failed = _wait_ready(procs, READY_TIMEOUT_S)
         for kind, p in procs.items():
             threading.Thread(target=_forward, args=(kind, p.stdout), daemon=True).start()
@@ -246,20 +273,22 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             failures.append(f"{failed}: did not start (see its messages above)")
         else:
             for kind in NODES:  # the controller first: it listens before the plant's first sample
-                procs[kind].stdin.write(f"{NOW}\n")
-                procs[kind].stdin.flush()
+                _start(procs[kind])
+            faults.started()
             budget = opts.duration_s * (4.0 if opts.lockstep else 1.0) + 30.0
             deadline = time.monotonic() + budget
             while any(p.poll() is None for p in procs.values()):
-                if any(p.poll() not in (None, 0) for p in procs.values()):
+                if any(p.poll() not in (None, 0) for k, p in procs.items() if k not in faults.dead):
                     break  # one failed: stop the other
                 if time.monotonic() > deadline:
                     failures.append(f"the run did not finish within {budget:.0f} s")
                     break
-                time.sleep(0.05)
+                faults.tick(procs, lambda kind, at: _respawn(kind, opts, run_dir, at))
+                time.sleep(0.01 if faults.specs else 0.05)
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        faults.resume_all()
         if procs:
             _stop(procs)
         if logger is not None:
@@ -271,7 +300,8 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         try:
             reports[kind] = json.loads((run_dir / f"{kind}.json").read_text())
         except (OSError, ValueError):
-            failures.append(f"{kind}: exited with status {status[kind]} and left no report")
+            if kind not in faults.dead:
+                failures.append(f"{kind}: exited with status {status[kind]} and left no report")
             continue
         if status[kind] not in (0, None) and not interrupted:
             err = reports[kind].get("error") or f"exit status {status[kind]}"
@@ -283,4 +313,4 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             f.unlink()
         run_dir.rmdir()
     return DemoResult(reports, status, record, bus, wall, opts.can_log, logger.frames if logger else 0,
-                      list(dict.fromkeys(failures)), interrupted, plant_rms)
+                      list(dict.fromkeys(failures)), interrupted, plant_rms, faults.done)

@@ -291,7 +291,7 @@ def test_open_bus_kwargs(monkeypatch):
     open_bus(BusConfig("virtual", "x", {}), receive_own_messages=True)
     open_bus(BusConfig("virtual", None, {}))
     assert seen[0] == {"interface": "udp_multicast", "channel": INTERFACE_LOCAL_GROUP,
-                       "port": 5000, "fd": False}
+                       "port": 5000, "fd": True}  # so that a node sees, and counts, CAN FD frames
     assert seen[1] == {"interface": "virtual", "channel": "x", "receive_own_messages": True}
     assert seen[2] == {"interface": "virtual"}
 
@@ -399,7 +399,7 @@ def test_ports_isolate_runs_same_port_delivers():
     same = open_bus(base.with_options(port=p))
     other = open_bus(base.with_options(port=q))
     try:
-        assert sender.protocol == can.CanProtocol.CAN_20
+        assert sender.protocol == can.CanProtocol.CAN_FD  # receives FD frames too; the nodes send classic ones
         n = 20
         for i in range(n):
             sender.send(can.Message(arbitration_id=0x321, data=[i, 1, 2, 3], is_extended_id=False))

@@ -198,8 +198,8 @@ def test_first_frame_accepted_whatever_counter(plant, controller):
     frames = [plant.encode("PlantSensors", SAMPLES["PlantSensors"]) for _ in range(7)]
     assert controller.decode(frames[6]) is not None  # counter 6 first
     _expect(controller, frames[3], "counter_gap")  # 3 after 6 is 13 ahead
-    frames += [plant.encode("PlantSensors", SAMPLES["PlantSensors"]) for _ in range(2)]
-    _expect(controller, frames[8], "counter_gap")  # 8 continues neither 6 nor the stray 3
+    frames += [plant.encode("PlantSensors", SAMPLES["PlantSensors"]) for _ in range(3)]
+    _expect(controller, frames[9], "counter_gap")  # 9 continues neither 6 (3 ahead) nor the stray 3
 
 
 def test_crc_matches_cantools_reference():
@@ -244,11 +244,19 @@ def test_counter_repeat(plant, controller):
     assert controller.decode(plant.encode("PlantSensors", SAMPLES["PlantSensors"])) is not None
 
 
-def test_counter_gap_and_resync(plant, controller):
-    f0, f1, f2, f3 = (plant.encode("PlantSensors", SAMPLES["PlantSensors"]) for _ in range(4))
+def test_one_lost_control_frame_costs_only_itself(plant, controller):
+    """E2E_MaxDeltaCounter is 2 for the control frames: the frame after a loss is taken."""
+    f0, _, f2 = (plant.encode("PlantSensors", SAMPLES["PlantSensors"]) for _ in range(3))
     assert controller.decode(f0) is not None
-    _expect(controller, f2, "counter_gap")  # f1 lost
-    assert controller.decode(f3) is not None  # re-synchronised on f2
+    assert controller.decode(f2) is not None  # f1 lost
+    assert controller.stats.counter_gap == 0
+
+
+def test_counter_gap_and_resync(plant, controller):
+    f0, _, _, f3, f4 = (plant.encode("PlantSensors", SAMPLES["PlantSensors"]) for _ in range(5))
+    assert controller.decode(f0) is not None
+    _expect(controller, f3, "counter_gap")  # f1 and f2 lost: 3 ahead
+    assert controller.decode(f4) is not None  # re-synchronised on f3
     assert controller.stats.rx_accepted == 2
 
 
@@ -280,8 +288,8 @@ def test_counter_wrap_is_in_sequence(plant, controller):
 
 def test_max_delta_counter_attribute(tmp_path):
     text = DEFAULT_DBC_PATH.read_text()
-    text = text.replace('BA_ "E2E_DataID" BO_ 272 34;',
-                        'BA_ "E2E_DataID" BO_ 272 34;\nBA_ "E2E_MaxDeltaCounter" BO_ 272 3;')
+    assert 'BA_ "E2E_MaxDeltaCounter" BO_ 272 2;' in text
+    text = text.replace('BA_ "E2E_MaxDeltaCounter" BO_ 272 2;', 'BA_ "E2E_MaxDeltaCounter" BO_ 272 3;')
     path = tmp_path / "delta.dbc"
     path.write_text(text)
     plant, controller = Codec("Plant", dbc_path=path), Codec("Controller", dbc_path=path)

@@ -69,7 +69,8 @@ MAX_DELTA_ATTRIBUTE = "E2E_MaxDeltaCounter"
 BITRATE_ATTRIBUTE = "Baudrate"
 
 #: Reasons a received frame is not accepted, in the order they are checked after the frame type.
-#: ``own_frame`` is not among them: a node's own frames coming back are ignored, not rejected.
+#: ``own_frame`` is not among them: a node's own frames coming back are ignored, not rejected;
+#: ``foreign_sender`` is a frame with one of the node's own IDs that the node did not send.
 REJECTION_REASONS = (
     "error_frame",
     "remote_frame",
@@ -82,6 +83,7 @@ REJECTION_REASONS = (
     "counter_gap",
     "out_of_range",
     "decode_error",
+    "foreign_sender",
 )
 
 _REJECT_LOG_INTERVAL_S = 1.0
@@ -115,6 +117,10 @@ def _crc8_fast(data: bytes | bytearray, data_id: int) -> int:
         crc = table[crc ^ byte]
     crc = table[crc ^ data_id]
     return crc ^ _CRC_XOR_OUT
+
+
+def _always(msg: object) -> bool:
+    return True
 
 
 def _crc8_cantools(data: bytes | bytearray, data_id: int) -> int:
@@ -197,6 +203,7 @@ class CodecStats:
     counter_gap: int = 0
     out_of_range: int = 0
     decode_error: int = 0  # cantools failed after all checks passed: a bug, stays 0
+    foreign_sender: int = 0  # a frame with one of this node's own IDs that it did not send
     tx_sent: int = 0  # frames encoded (the codec does not see whether the bus send succeeded)
     tx_clamped: int = 0  # signal values clamped to the DBC range, one per signal per frame
     tx_invalid: int = 0  # encode calls refused (NaN/inf, missing signal, unknown message)
@@ -205,7 +212,7 @@ class CodecStats:
     def rejected(self) -> int:
         return (self.error_frame + self.remote_frame + self.extended_id + self.fd_frame
                 + self.unknown_id + self.bad_length + self.bad_crc + self.counter_repeat
-                + self.counter_gap + self.out_of_range + self.decode_error)
+                + self.counter_gap + self.out_of_range + self.decode_error + self.foreign_sender)
 
     def as_dict(self) -> dict[str, int]:
         result = dataclasses.asdict(self)
@@ -380,6 +387,9 @@ class Codec:
         if node not in node_names:
             raise HilError(f"node {node!r} is not in the DBC (nodes: {', '.join(node_names)})")
         self.node = node
+        #: whether a received frame with one of this node's IDs is the echo of a frame it sent (the
+        #: node's bus port tells: :class:`hil.nodes.port.SentLog`); without a port, every one is
+        self.is_echo = _always
 
         self._by_name: dict[str, _MessageSpec] = {}
         self._by_id: dict[int, _MessageSpec] = {}
@@ -519,9 +529,11 @@ class Codec:
             spec = self._by_id.get(msg.arbitration_id)
             if spec is None:
                 return self._reject("unknown_id", msg)
-            if spec.own:
-                stats.own_frame += 1
-                return None
+            if spec.own:  # the node's own frame coming back, or another sender of its IDs
+                if self.is_echo(msg):
+                    stats.own_frame += 1
+                    return None
+                return self._reject("foreign_sender", msg)
             data = msg.data
             if data is None or len(data) != spec.length or msg.dlc != spec.length:
                 return self._reject("bad_length", msg)

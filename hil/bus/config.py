@@ -394,7 +394,9 @@ def open_bus(
 ) -> can.BusABC:
     """Open the bus described by ``cfg`` after :func:`check_safety`.
 
-    udp_multicast is opened with ``fd=False`` (classic CAN) unless ``fd`` is given. Note that
+    udp_multicast is opened with ``fd=True`` unless ``fd`` is given: the nodes send classic frames
+    only, but with ``fd=False`` python-can drops a received CAN FD frame unseen, and a node should
+    count every frame on its bus (as ``fd_frame``). Note that
     udp_multicast always hands a sender its own frames back, and python-can refuses
     ``receive_own_messages=True`` for it, so that flag is not passed to udp_multicast: filter own
     frames by arbitration ID. For other interfaces the flag is passed through.
@@ -406,7 +408,7 @@ def open_bus(
     _check_options(cfg)
     kwargs: dict[str, object] = dict(cfg.options)
     if cfg.interface == UDP_MULTICAST:
-        kwargs.setdefault("fd", False)
+        kwargs.setdefault("fd", True)
         kwargs.pop("bitrate", None)
         kwargs.pop("data_bitrate", None)
     elif receive_own_messages:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..bus.config import add_bus_arguments, bus_config_from_args
 from ..demo import DemoOptions, DemoResult, run_demo
-from ..errors import NodeFailure
+from ..errors import HilError, NodeFailure
 from ..metrics import compute_metrics, format_table
 from ..scenario import load_scenario
 from ..telemetry import TelemetrySession, add_telemetry_arguments, check_ab_mode
@@ -33,6 +33,10 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--can-log", type=Path, metavar="PATH",
                    help="record every frame on the bus; format from the extension (.blf, .asc, .log, .csv)")
     p.add_argument("--realtime-priority", action="store_true", help="try SCHED_FIFO in both nodes (when permitted)")
+    p.add_argument("--fault", action="append", metavar="SPEC",
+                   help="inject a fault, repeatable: into the frames of a message (KIND:TARGET[:K=V,...][@T0-T1], "
+                        "given to the node that sends it) or into a node process (kill:NODE@T, stop:NODE@T:MS, "
+                        "restart:NODE@T); the kinds are in the README")
     p.add_argument("--pin", action="store_true",
                    help="run each node's loop on a CPU of its own (the first two this process may use): measured "
                         "here, it lowers the real-time latency (see the README)")
@@ -102,6 +106,7 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
                    f"periods skipped in host stalls {c['skipped_periods']}, overruns {c['loop_overruns']}, "
                    f"stale-sensor fail-safe events {c['stale_sensor_events']}"
                    + (f", period jitter p99 {_us(c['jitter_s'], 'p99')}" if c.get("jitter_s") else ""))
+    out += fault_lines(res)
     ab = format_ab(res.reports)
     if ab:
         out.append(ab)
@@ -109,6 +114,36 @@ def format_summary(res: DemoResult, opts: DemoOptions) -> str:
         out.append(f"CAN log: {res.can_log_frames} frames written to {res.can_log}")
     out.append(f"wall time {res.wall_time_s:.1f} s")
     return "\n".join(out)
+
+
+def fault_lines(res: DemoResult) -> list[str]:
+    """What was injected: each frame fault with how many frames it changed, each process fault with when."""
+    out = []
+    for kind in ("plant", "controller"):
+        for f in (res.reports.get(kind) or {}).get("faults") or []:
+            out.append(f"fault {f['fault']} (by the {kind}): {f['injected']} frames")
+    for f in res.process_faults:
+        out.append(f"fault {f['fault']}: " + (f"done at {f['at_s']:.3f} s" if f["done"] else f"not done ({f['why']})"))
+    return out
+
+
+def split_faults(texts: list[str], lockstep: bool) -> tuple[list[str], list[str], list]:
+    """``--fault`` specs by who applies them: the plant's and the controller's args, and the process faults."""
+    from ..bus.codec import load_database
+    from ..bus.faults import parse_fault
+
+    db = load_database()
+    plant, controller, process = [], [], []
+    for text in texts:
+        spec = parse_fault(text, db)
+        if spec.is_process:
+            if lockstep:
+                raise HilError(f"--fault {text!r}: process faults need real time (in lockstep the plant would wait "
+                               "for a command that cannot come): leave out --lockstep")
+            process.append(spec)
+        else:
+            (plant if spec.sender == "Plant" else controller).extend(["--fault", text])
+    return plant, controller, process
 
 
 def plant_lines(p: dict) -> list[str]:
@@ -132,9 +167,13 @@ def plant_lines(p: dict) -> list[str]:
     if p.get("jitter_s"):
         out.append(f"plant period jitter: p50 {_us(p['jitter_s'], 'p50')}, p99 {_us(p['jitter_s'], 'p99')}, "
                    f"max {_us(p['jitter_s'], 'max')}; steps skipped in host stalls {p['skipped_steps']}")
-    for trip in p["watchdog_trips"]:
+    trips = p["watchdog_trips"]
+    for trip in trips[:3]:
         out.append(f"plant watchdog: valve driven to 0 V at t = {trip['t']:.4f} s, "
                    f"{trip['since_last_command_ms']:.1f} ms after the last command")
+    if len(trips) > 3:
+        out.append(f"plant watchdog: {len(trips) - 3} more trips, the last at t = {trips[-1]['t']:.4f} s; "
+                   f"{p['watchdog_recoveries']} recoveries in all")
     return out
 
 
@@ -192,6 +231,9 @@ def run(args) -> int:
     if args.latency_budget is not None:
         plant_args += ["--latency-budget", repr(args.latency_budget * 1e3)]
     controller_args = ["--trigger", args.trigger, "--trigger-timeout", repr(args.trigger_timeout * 1e3)]
+    plant_faults, controller_faults, process_faults = split_faults(args.fault or [], args.lockstep)
+    plant_args += plant_faults
+    controller_args += controller_faults
     if args.max_sample_age is not None:
         controller_args += ["--max-sample-age", repr(args.max_sample_age * 1e3)]
     with TelemetrySession.for_parent(args.rerun, ab_period_s=args.rerun_ab) as session:
@@ -201,7 +243,7 @@ def run(args) -> int:
                            pin=args.pin,
                            can_log=args.can_log, telemetry_args=session.child_args(),
                            run_dir=args.report_dir, extra_plant_args=plant_args,
-                           extra_controller_args=controller_args)
+                           extra_controller_args=controller_args, process_faults=process_faults)
         res = run_demo(opts)
         _print_results(res, opts, args, scenario, duration)
         if not res.interrupted:

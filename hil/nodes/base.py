@@ -16,6 +16,8 @@ from ..telemetry.ab import ab_counter
 from ..timing import IdleWindow, Pacer, TimingStats, background_threads_idle
 from .port import BusPort, CycleTimer, RateMeter
 
+START_LEAD_S = 0.05  # a node told to start "now" starts its clock this long after, to be ready
+
 
 class NodeBase:
     KIND = ""  # "plant" or "controller": the telemetry node and the report's "node"

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware_sim.app import BOOTING, FAILSAFE, FirmwareApp, FirmwareConfig
+from firmware_sim.app import BOOTING, FAILSAFE, FAULT, FirmwareApp, FirmwareConfig
 
 from ..bus.codec import Codec
 from ..errors import NodeFailure
@@ -180,8 +180,10 @@ class ControllerNode(TimingModels, NodeBase):
         app = self.app
         self.t_ref = t_ref
         if sample is not None:
-            sig, counter, _, _ = sample
-            app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], counter)
+            sig, counter, arrival, _ = sample
+            # taken when it arrived, on the reference time scale (lockstep: the period's time)
+            t_sample = arrival - self.origin if self.origin is not None else t_ref
+            app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], counter, t_sample)
             self._used = sample
             self._frames_since_run = 0
         elif self.app.state != BOOTING:
@@ -204,10 +206,15 @@ class ControllerNode(TimingModels, NodeBase):
         else:
             nan = math.nan
             self.rows.append((t_ref, nan, nan, nan, cmd.reference[0], cmd.u, nan, nan, nan, float(cmd.sensor_counter),
-                              0.0, arrival, taken, now - arrival))
+                              fresh, arrival, taken, now - arrival))
         if app.state != self._reported_state and app.state == FAILSAFE:
             LOG.warning("controller: no valid sensor sample for %d periods: fail-safe output %.2f V",
                         self.cfg.stale_after_periods, self.cfg.failsafe_voltage_v)
+        elif app.state != self._reported_state and app.state == FAULT:
+            pl = app.plausibility
+            LOG.warning("controller: the sensor's signals disagree (x against the integral of x': %.3f mm off, "
+                        "x' against the integral of x'': %.2f mm/s off): fail-safe output %.2f V",
+                        1e3 * pl.position_residual, 1e3 * pl.velocity_residual, self.cfg.failsafe_voltage_v)
         self._note_state(t_ref)
         self.steps_done += 1
         self._periodic(self.steps_done - 1, diag)
@@ -290,6 +297,7 @@ class ControllerNode(TimingModels, NodeBase):
             "sample_age_s": self.sample_age.summary(),
             "stale_periods": self.stale_periods,
             "stale_sensor_events": self.app.stale_events,
+            "plausibility_faults": self.app.plausibility_events,
             "loop_overruns": self.overruns,
             "skipped_periods": self.skipped_periods,
             "plant_state": self.plant_state,

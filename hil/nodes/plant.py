@@ -37,7 +37,7 @@ from ..record import rows_to_columns
 from ..scenario import Scenario
 from ..telemetry.blueprint import ORIGIN_SIGNAL, PLANT, PLANT_PHYSICS, PLANT_SAMPLE_SIGNALS, PLANT_TIMING
 from ..timing import TimingStats
-from .base import NodeBase
+from .base import START_LEAD_S, NodeBase
 from .command_timing import CommandTiming
 from .port import BusPort
 from .watchdog import CommandWatchdog
@@ -234,7 +234,7 @@ class PlantNode(NodeBase):
 
     def _run_realtime(self) -> None:
         clock, h, n = self.clock, self.h, self.n_steps
-        self.origin = self.cfg.start_at if self.cfg.start_at is not None else clock() + 0.05
+        self.origin = self.cfg.start_at if self.cfg.start_at is not None else clock() + START_LEAD_S
         self._origin.append(0, (self.origin,))
         pacer = self._start_pacer(h, self.origin, self._rehearsal() if self.cfg.rehearse else None)
         ab = self.ab

@@ -1,8 +1,8 @@
 """A node's port on the bus: send and receive DBC messages, count everything, never raise.
 
 The port is the only place where a node touches python-can. It encodes and decodes through the
-node's :class:`~hil.bus.codec.Codec`, filters the node's own frames (udp_multicast hands a sender
-its frames back), counts send failures instead of raising them into the control loop, and keeps
+node's :class:`~hil.bus.codec.Codec`, tells the node's own echoes from another sender of its IDs
+(:class:`SentLog`), counts send failures instead of raising them into the control loop, and keeps
 frame and bit counts for the frames-per-second and bus-load figures.
 """
 
@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import signal
 import time
+from collections import deque
 from collections.abc import Callable
 
 import can
@@ -25,11 +26,46 @@ MAX_STAMP_AGE_S = 1.0  # a receive timestamp older than this (or in the future) 
 STAMP_TOLERANCE_S = 2e-5  # time.time() against the kernel's stamp, and the two clocks read back to back
 
 
+class SentLog:
+    """The frames a node put on the wire lately, to tell its own echoes from another sender.
+
+    udp_multicast hands a sender its own frames back, and python-can cannot tell them from another
+    process's frames with the same ID; SocketCAN hands back none. A received frame with one of the
+    node's IDs is its echo when it equals, byte for byte, one it sent and has not seen back yet;
+    anything else is a second sender of its IDs (a misconfigured or babbling node), rejected as
+    ``foreign_sender``. Works on every interface: without echoes the log just ages out.
+    """
+
+    def __init__(self, size: int = 256) -> None:
+        self._frames: deque[tuple[int, bytes]] = deque(maxlen=size)
+
+    def add(self, msg: can.Message) -> None:
+        self._frames.append((msg.arbitration_id, bytes(msg.data)))
+
+    def is_echo(self, msg: can.Message) -> bool:
+        key = (msg.arbitration_id, bytes(msg.data))
+        frames = self._frames
+        if frames and frames[0] == key:  # echoes come back in order: almost always the oldest
+            frames.popleft()
+            return True
+        try:
+            frames.remove(key)
+        except ValueError:
+            return False
+        return True
+
+
 class BusPort:
     def __init__(self, bus: can.BusABC, codec: Codec, clock: Callable[[], float] = time.perf_counter) -> None:
         self.bus = bus
         self.codec = codec
         self.clock = clock
+        self.sent_log = SentLog()
+        codec.is_echo = self.sent_log.is_echo
+        # a bus layer that changes or holds frames (hil.bus.faults) logs what it really puts on the wire
+        self._log_sends = getattr(bus, "on_wire", False) is None
+        if self._log_sends:
+            bus.on_wire = self.sent_log.add
         self.sent: dict[str, int] = {name: 0 for name in codec.tx_names}
         self.received: dict[str, int] = {}
         self.tx_errors = 0
@@ -51,6 +87,8 @@ class BusPort:
                 self._tx_error_logged = True
                 LOG.warning("%s: sending %s failed (%s); further failures only counted", self.codec.node, name, exc)
             return None
+        if not self._log_sends:
+            self.sent_log.add(msg)
         self.sent[name] += 1
         self.frames += 1
         self.bits += Codec.frame_bits(msg)

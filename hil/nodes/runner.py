@@ -27,6 +27,7 @@ except ImportError:  # pragma: no cover - Windows
 from ..argtypes import milliseconds, positive_float
 from ..bus.codec import Codec
 from ..bus.config import bus_config_from_args, open_bus
+from ..bus.faults import FaultSpec, FaultyBus, parse_fault
 from ..errors import HilError, NodeFailure
 from ..telemetry import check_ab_mode, telemetry_from_args
 from ..timing import try_realtime_priority
@@ -105,6 +106,20 @@ def thread_cpu_s() -> dict[str, float]:
     return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
+def node_faults(kind: str, texts: list[str], codec: Codec) -> list[FaultSpec]:
+    """The ``--fault`` specs this node applies; a clear error for one it cannot."""
+    specs = []
+    for text in texts:
+        spec = parse_fault(text, codec.db)
+        if spec.is_process:
+            raise HilError(f"--fault {text!r}: process faults are hil demo's; a node cannot {spec.kind} itself")
+        if spec.sender != codec.node:
+            raise HilError(f"--fault {text!r}: {spec.message or 'the flood'} is sent by the {spec.sender.lower()}: "
+                           f"give this fault to hil {spec.sender.lower()}")
+        specs.append(spec)
+    return specs
+
+
 def pin_loop(cpu: int) -> None:
     """Run the calling thread (the node's loop) on CPU ``cpu`` only; the node's other threads
     (telemetry, Rerun's) keep every CPU."""
@@ -133,8 +148,11 @@ def run_node(kind: str, args, make_node) -> int:
         install_stop_handlers()
         if args.parent_pid:
             _watch_parent(args.parent_pid)
-        bus = open_bus(args.bus_config, allow_network=args.allow_network)
         codec = Codec(kind.capitalize())
+        faults = node_faults(kind, getattr(args, "fault", None) or [], codec)  # refused before the bus opens
+        bus = open_bus(args.bus_config, allow_network=args.allow_network)
+        if faults:
+            bus = FaultyBus(bus, faults, codec)
     except StopRequested as exc:  # before there is a node: nothing to report
         telemetry.close()
         print(f"{kind}: stopped by {exc} before the run began", file=sys.stderr)
@@ -144,6 +162,8 @@ def run_node(kind: str, args, make_node) -> int:
     node = None
     try:
         node = make_node(port, telemetry)
+        if faults:
+            bus.sim_time = lambda: node.sim_time
         # What start-up made (modules, the DBC, the node) lives to the end: collect once and freeze
         # it, so that the collections during the run walk only what the run makes (gen-1 pauses
         # of 1.4-2.6 ms before, 0.2-0.3 ms after, measured here).
@@ -173,6 +193,7 @@ def run_node(kind: str, args, make_node) -> int:
                 usage = resource.getrusage(resource.RUSAGE_SELF)
                 report["cpu_s"] = {"user": usage.ru_utime, "system": usage.ru_stime}
             report["threads_cpu_s"] = threads_cpu
+            report["faults"] = bus.stats() if faults else []
             _write(args.report, lambda p: p.write_text(json.dumps(report, indent=1)))
             record = node.record()
             _write(args.record, lambda p: np.savez(p, **record))
@@ -208,6 +229,10 @@ def add_node_arguments(p) -> None:
     p.add_argument("--reply-timeout", type=positive_float, default=2.0, metavar="S",
                    help="lockstep: fail when the other node is silent this long (default 2); a node waits five "
                         "times that for the first frame of the other")
+    p.add_argument("--fault", action="append", metavar="SPEC",
+                   help="inject a fault into the frames this node sends, repeatable: KIND:TARGET[:K=V,...][@T0-T1], "
+                        "e.g. drop:ValveCommand:p=0.5@2-3 or stuck:Position@4 (kinds in hil/bus/faults.py and the "
+                        "README)")
     p.add_argument("--report", type=Path, metavar="PATH.json", help="write the node's summary here at exit")
     p.add_argument("--record", type=Path, metavar="PATH.npz", help="write the node's per-step record here at exit")
     # Internal: `hil demo` and the tests start a node when they choose (a start time, or "now") and

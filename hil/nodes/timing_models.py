@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 
+from .base import START_LEAD_S
 from .port import EMPTY
 
 TRIGGERS = ("sample", "timer")
@@ -44,7 +45,7 @@ class TimingModels:
 
     def _run_timer(self) -> None:
         cfg, clock, T = self.cfg, self.clock, self.T
-        start = cfg.start_at if cfg.start_at is not None else clock() + 0.05
+        start = cfg.start_at if cfg.start_at is not None else clock() + START_LEAD_S
         pacer = self._start_pacer(T, start, self._rehearsal(drain=True) if cfg.rehearse else None)
         give_up = start + cfg.start_wait_s
         tick0 = None

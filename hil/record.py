@@ -7,6 +7,7 @@ CSV export and plots are written once.
 from __future__ import annotations
 
 import csv
+from array import array
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +32,35 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("p_l", "Pa", "load pressure"),
 )
 COLUMN_NAMES = tuple(c[0] for c in COLUMNS)
+
+
+class RowLog:
+    """A node's per-step record: rows of floats packed in an ``array('d')`` (8 bytes a value), so a
+    long run costs a fifth of the memory of a list of tuples; appending stays one call."""
+
+    __slots__ = ("names", "_data")
+
+    def __init__(self, names: tuple[str, ...]) -> None:
+        self.names = names
+        self._data = array("d")
+
+    def append(self, row: tuple[float, ...]) -> None:
+        self._data.extend(row)
+
+    def __len__(self) -> int:
+        return len(self._data) // len(self.names)
+
+    def __getitem__(self, i: int) -> tuple[float, ...]:
+        n = len(self.names)
+        i = i + len(self) if i < 0 else i
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        return tuple(self._data[i * n:(i + 1) * n])
+
+    def columns(self) -> dict[str, np.ndarray]:
+        data = np.frombuffer(self._data, dtype=float).reshape(-1, len(self.names)) if self._data else \
+            np.zeros((0, len(self.names)))
+        return {name: data[:, i].copy() for i, name in enumerate(self.names)}
 
 
 def rows_to_columns(rows: Iterable[tuple[float, ...]], names: tuple[str, ...]) -> dict[str, np.ndarray]:

@@ -49,7 +49,7 @@ pytestmark = pytest.mark.bus
 LOSS_REASONS = ("counter_gap", "counter_repeat", "bad_crc")
 #: Every rejection reason of the codec.
 REJECT_REASONS = ("error_frame", "remote_frame", "extended_id", "fd_frame", "unknown_id", "bad_length", "bad_crc",
-                  "counter_repeat", "counter_gap", "out_of_range", "decode_error")
+                  "counter_repeat", "counter_gap", "out_of_range", "decode_error", "foreign_sender")
 
 REFERENCE_S = 20.0
 
@@ -166,8 +166,8 @@ UNKNOWN_IDS = (0x123, 0x555, 0x7FF)
 
 #: How many frames of each kind are injected.
 INJECT = {
-    "short_valve_command": 4,  # DLC 5 on the ValveCommand ID: plant bad_length, controller own_frame
-    "short_plant_sensors": 4,  # DLC 3 on the PlantSensors ID: controller bad_length, plant own_frame
+    "short_valve_command": 4,  # DLC 5 on the ValveCommand ID: plant bad_length, controller foreign_sender
+    "short_plant_sensors": 4,  # DLC 3 on the PlantSensors ID: controller bad_length, plant foreign_sender
     "unknown_id": 6,  # both nodes: unknown_id
     "valve_command_bad_crc": 4,  # plant bad_crc
     "plant_sensors_bad_crc": 4,  # controller bad_crc
@@ -310,12 +310,14 @@ def _injection_run(tmp_path, lockstep_reference):
     assert cc["out_of_range"] >= INJECT["plant_sensors_out_of_range"] - 1
     for codec in (pc, cc):
         assert codec["decode_error"] == codec["extended_id"] == codec["fd_frame"] == 0
-    # own-ID frames: the node's own echoes (all but the last few) plus the injected ones
+    # own-ID frames: the node's own echoes (all but the last few), and the injected ones, which this
+    # process sent: another sender of the node's IDs, rejected as such (a replay too: its echo came first)
     own_plant = INJECT["short_plant_sensors"] + INJECT["plant_sensors_bad_crc"] + INJECT["plant_sensors_out_of_range"]
     own_ctrl = (INJECT["short_valve_command"] + INJECT["valve_command_bad_crc"] + INJECT["valve_command_replayed"]
                 + INJECT["valve_command_counter_jump"])
-    assert 0 <= p["bus"]["sent_total"] - (pc["own_frame"] - own_plant) <= 3
-    assert 0 <= c["bus"]["sent_total"] - (cc["own_frame"] - own_ctrl) <= 3
+    assert pc["foreign_sender"] == own_plant and cc["foreign_sender"] == own_ctrl, (pc, cc)
+    assert 0 <= p["bus"]["sent_total"] - pc["own_frame"] <= 3
+    assert 0 <= c["bus"]["sent_total"] - cc["own_frame"] <= 3
 
     # the loop is undisturbed
     rms_inj = rms_error(read_csv(csv), 5.0, duration)

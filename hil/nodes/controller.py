@@ -25,7 +25,7 @@ from firmware_sim.app import BOOTING, FAILSAFE, FAULT, FirmwareApp, FirmwareConf
 
 from ..bus.codec import Codec
 from ..errors import NodeFailure
-from ..record import rows_to_columns, write_columns_csv
+from ..record import RowLog, write_columns_csv
 from ..scenario import Scenario
 from ..telemetry.blueprint import (
     CONTROLLER,
@@ -92,10 +92,11 @@ class ControllerNode(TimingModels, NodeBase):
         self.spin_s = cfg.spin_s if cfg.spin_s is not None else default_spin
         self.origin: float | None = None  # real time: clock time of reference time 0
         self.t_ref = 0.0
-        self.rows: list[tuple] = []
+        self.rows = RowLog(RECORD_COLUMNS)
         self.steps_done = 0
         self.overruns = 0  # periods whose work ran past the next period's start
         self.skipped_periods = 0  # periods skipped in host stalls
+        self.skips: list[tuple[float, int]] = []  # (reference time, periods) of each stall, the first ones
         self.stale_periods = 0  # periods run with the held sample
         self.sample_age = TimingStats()  # from a sample's arrival to the law's run with it
         self.plant_state = None
@@ -280,7 +281,7 @@ class ControllerNode(TimingModels, NodeBase):
     # ------------------------------------------------------------------ results
 
     def record(self) -> dict[str, np.ndarray]:
-        return rows_to_columns(self.rows, RECORD_COLUMNS)
+        return self.rows.columns()
 
     def write_export(self, path) -> None:
         """The firmware's own view as CSV: one row per control period, :data:`EXPORT_COLUMNS`."""
@@ -300,5 +301,6 @@ class ControllerNode(TimingModels, NodeBase):
             "plausibility_faults": self.app.plausibility_events,
             "loop_overruns": self.overruns,
             "skipped_periods": self.skipped_periods,
+            "host_stalls_s": self.skips,
             "plant_state": self.plant_state,
         }

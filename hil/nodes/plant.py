@@ -33,7 +33,7 @@ from ..bus.codec import Codec
 from ..errors import NodeFailure
 from ..plant.model import Plant, PlantState
 from ..plant.timed import TimedValve
-from ..record import rows_to_columns
+from ..record import RowLog
 from ..scenario import Scenario
 from ..telemetry.blueprint import ORIGIN_SIGNAL, PLANT, PLANT_PHYSICS, PLANT_SAMPLE_SIGNALS, PLANT_TIMING
 from ..timing import TimingStats
@@ -90,8 +90,8 @@ class PlantNode(NodeBase):
         self.state = BOOTING
         self.origin: float | None = None  # real time: clock time of sim time 0
         self.controller_state: int | None = None
-        self.rows: list[tuple] = []
-        self.commands: list[tuple] = []
+        self.rows = RowLog(RECORD_COLUMNS)
+        self.commands = RowLog(COMMAND_COLUMNS)
         self._arrived: list[tuple] = []  # commands scheduled, not yet accounted for
         self._sample = (-1.0, math.nan)  # counter and send time of the sample of the present instant
         self._echo = -1  # the counter the newest command echoed
@@ -321,7 +321,7 @@ class PlantNode(NodeBase):
     # ------------------------------------------------------------------ results
 
     def record(self) -> dict[str, np.ndarray]:
-        return {**rows_to_columns(self.rows, RECORD_COLUMNS), **rows_to_columns(self.commands, COMMAND_COLUMNS)}
+        return {**self.rows.columns(), **self.commands.columns()}
 
     def _report(self) -> dict:
         return {

@@ -27,6 +27,12 @@ SAMPLE_SPIN_S = 0.3e-3
 
 
 class TimingModels:
+    def _skipped(self, n: int, t_ref: float) -> None:
+        """``n`` periods skipped in a host stall that ended at reference time ``t_ref``."""
+        if n > 0:
+            self.skipped_periods += n
+            if len(self.skips) < 10_000:
+                self.skips.append((t_ref, n))
     def _period(self, t_ref: float, sample: tuple | None, woke: float, next_due: float) -> None:
         """One real-time period from its wake-up: the law, its work, an overrun past ``next_due``."""
         self._control(t_ref, sample, woke)
@@ -63,7 +69,7 @@ class TimingModels:
                     continue
                 tick0, self.origin = pacer.tick, period
             elif skipped:
-                self.skipped_periods += skipped
+                self._skipped(skipped, (pacer.tick - tick0) * T)
             t_ref = (pacer.tick - tick0) * T
             if self._done(t_ref):
                 break
@@ -93,14 +99,14 @@ class TimingModels:
                 if self.origin is None:
                     self.origin = arrival
                 elif arrival > expected + T:
-                    self.skipped_periods += int((arrival - expected) // T)
+                    self._skipped(int((arrival - expected) // T), arrival - self.origin)
                 t_ref = arrival - self.origin
                 sample = young
                 expected = arrival + T
             elif expected is not None and woke >= expected + timeout:
                 # no trigger in time: the period runs with the newest sample if it is young, else holds
                 missed = int((woke - expected - timeout) // T)
-                self.skipped_periods += missed
+                self._skipped(missed, woke - self.origin)
                 expected += missed * T
                 t_ref = expected - self.origin
                 sample = young

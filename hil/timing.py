@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 
 __all__ = ["IdleWindow", "Pacer", "TimingStats", "background_threads_idle", "reset_normal_priority",
-           "try_realtime_priority"]
+           "stall_record", "try_realtime_priority"]
 
 
 class TimingStats:
@@ -172,6 +172,20 @@ class IdleWindow:
             time.sleep(max(until - now, 0.0) + 20e-6)
 
 
+MAX_STALLS = 10_000
+
+
+def stall_record(at: float, wall_s: float, cpu_s: float, periods: int) -> dict:
+    """What a loop knows of a stall it woke from: when, how long, how much of it was its own work.
+
+    The loop thread's own CPU time (``time.thread_time``) tells the two apart: a host that held the
+    process up (a stalled VM, SIGSTOP) adds next to none, while a loop that blocked itself in a long
+    computation spent the stall on the CPU. ``own`` is True when the thread ran for more than half
+    of the stall.
+    """
+    return {"at": at, "wall_s": wall_s, "cpu_s": cpu_s, "periods": periods, "own": cpu_s > 0.5 * wall_s}
+
+
 class Pacer:
     """Periodic wall-clock pacer: sleep until shortly before the deadline, then spin on
     ``clock`` for the last ``spin_s`` (default 300 µs).
@@ -207,6 +221,7 @@ class Pacer:
         stats: TimingStats | None = None,
         warm: Callable[[], object] | None = None,
         idle: IdleWindow | None = None,
+        cpu_clock: Callable[[], float] = time.thread_time,
     ) -> None:
         if not period_s > 0:
             raise ValueError(f"period must be positive, got {period_s}")
@@ -231,6 +246,12 @@ class Pacer:
         #: ``warm`` calls made, and those that ended more than 20 µs after the deadline
         self.warm_calls = 0
         self.warm_overruns = 0
+        #: the periods skipped, each time: :func:`stall_record` (the first MAX_STALLS)
+        self.stalls: list[dict] = []
+        self.last_stall: dict | None = None
+        self._cpu_clock = cpu_clock
+        self._wall_mark = self.start
+        self._cpu_mark = cpu_clock()
 
     def deadline(self, tick: int) -> float:
         """Clock time of grid point ``tick``."""
@@ -294,6 +315,12 @@ class Pacer:
         self.missed += skipped
         self.last_lateness = late
         self.stats.add(late)
+        cpu = self._cpu_clock()
+        if skipped:
+            self.last_stall = stall_record(now, now - self._wall_mark, cpu - self._cpu_mark, skipped)
+            if len(self.stalls) < MAX_STALLS:
+                self.stalls.append(self.last_stall)
+        self._wall_mark, self._cpu_mark = now, cpu
         return skipped
 
     def now_tick(self) -> int:

@@ -19,3 +19,19 @@ def lockstep_reference(tmp_path_factory):
     run = run_hil(["demo", "--lockstep", "--duration", REFERENCE_S, "--export", d / "ref.csv", *RERUN_OFF], timeout=180)
     assert run.returncode == 0, run
     return read_csv(d / "ref.csv")
+
+
+# In CI (HIL_NO_SKIPS=1, set by .ci/run) every test must run: the machine has root, chromium and
+# iproute2, so a skip there means an environment that broke, and fails the run.
+_skipped: list[str] = []
+
+
+def pytest_runtest_logreport(report):
+    if report.skipped:
+        _skipped.append(f"{report.nodeid}: {report.longrepr[-1] if isinstance(report.longrepr, tuple) else ''}")
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if os.environ.get("HIL_NO_SKIPS") == "1" and _skipped:
+        print("\nHIL_NO_SKIPS: these tests were skipped, which CI does not allow:\n  " + "\n  ".join(_skipped))
+        session.exitstatus = 1

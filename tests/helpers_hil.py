@@ -234,92 +234,36 @@ def next_frame(bus: can.BusABC, frame_id: int, into: list, timeout: float = 2.0)
     raise AssertionError(f"no frame 0x{frame_id:x} within {timeout} s")
 
 
-class Capture:
-    """Every frame on a bus, received by a background thread of this process (kernel timestamps)."""
-
-    def __init__(self, port: int) -> None:
-        import threading
-
-        self.bus = open_bus(bus_config(port))
-        self.frames: list[can.Message] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="capture", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            msg = self.bus.recv(0.05)
-            if msg is not None:
-                self.frames.append(msg)
-
-    def stop(self) -> list[can.Message]:
-        self._stop.set()
-        self._thread.join(5)
-        drain(self.bus, self.frames)
-        self.bus.shutdown()
-        return self.frames
+def host_stall_near(report: dict, t0: float, t1: float, margin: float = 0.02) -> bool:
+    """Whether the node's report shows its host held it up (not its own work: see
+    hil.timing.stall_record) between t0 and t1 of its time, give or take ``margin``."""
+    if report["node"] == "plant":
+        spans = [tuple(s) for s in report["host_stalls_s"]]
+    else:
+        spans = [(t - n * 2.5e-3, t) for t, n in report["host_stalls_s"]]
+    return any(a - margin <= t1 and t0 <= b + margin for a, b in spans)
 
 
-def silences(frames, receiver: str, name: str, min_gap_s: float) -> tuple[float | None, list[tuple[float, float]]]:
-    """Where the frames ``receiver`` ("Plant"/"Controller") accepts as ``name`` paused on the bus.
-
-    Returns the kernel timestamp of the first such frame and the (start, end) timestamps of every
-    pause of at least ``min_gap_s`` between two of them.
-    """
-    from hil.bus.codec import Codec
-
-    codec = Codec(receiver)
-    stamps = []
-    for msg in frames:
-        decoded = codec.decode(msg)
-        if decoded is not None and decoded[0] == name:
-            stamps.append(msg.timestamp)
-    if not stamps:
-        return None, []
-    ts = np.asarray(stamps)
-    gaps = np.flatnonzero(np.diff(ts) >= min_gap_s)
-    return float(ts[0]), [(float(ts[i]), float(ts[i + 1])) for i in gaps]
+def excused_trips(plant: dict, controller: dict | None) -> list[dict]:
+    """The plant's watchdog trips that a host stall of either node explains: the controller's
+    silence of 10 ms fell in one (its reference time runs at most 2 ms behind the plant's)."""
+    out = []
+    for trip in plant["watchdog_trips"]:
+        t1, t0 = trip["t"], trip["t"] - trip["since_last_command_ms"] * 1e-3
+        if host_stall_near(plant, t0, t1) or (controller is not None and host_stall_near(controller, t0, t1)):
+            out.append(trip)
+    return out
 
 
-class BusPauses:
-    """Pauses of each node's cyclic frames in a capture of a run.
-
-    A watchdog trip or a fail-safe is a *hiccup* of the other node when that node alone went
-    silent on the bus around it for 9 ms or more (its frames paused while the receiving node's own
-    frames kept coming: one vCPU of the VM can stall alone, and SCHED_FIFO does not help then).
-    Nothing injected onto the bus can cause such a pause; a stall of the whole host pauses both.
-    """
-
-    def __init__(self, frames, min_gap_s: float = 9e-3, other_gap_s: float = 5e-3) -> None:
-        # simulated time 0 is the plant's first sensor frame; both nodes run on that grid
-        self.t0, self.sensors = silences(frames, "Controller", "PlantSensors", min_gap_s)
-        _, self.commands = silences(frames, "Plant", "ValveCommand", min_gap_s)
-        _, self.sensors_short = silences(frames, "Controller", "PlantSensors", other_gap_s)
-        _, self.commands_short = silences(frames, "Plant", "ValveCommand", other_gap_s)
-
-    @staticmethod
-    def _alone(pauses, others):
-        return [(a, b) for a, b in pauses if not any(c < b and a < d for c, d in others)]
-
-    def _covers(self, t_sim: float, pauses) -> bool:
-        if self.t0 is None:
-            return False
-        t = self.t0 + t_sim
-        return any(a - 0.005 <= t <= b + 0.03 for a, b in pauses)
-
-    def controller_hiccup(self, t_sim: float) -> bool:
-        """The controller alone was silent around ``t_sim`` (explains a plant watchdog trip)."""
-        return self._covers(t_sim, self._alone(self.commands, self.sensors_short))
-
-    def plant_hiccup(self, t_sim: float) -> bool:
-        """The plant alone was silent around ``t_sim`` (explains a controller fail-safe)."""
-        return self._covers(t_sim, self._alone(self.sensors, self.commands_short))
-
-    def describe(self) -> str:
-        if self.t0 is None:
-            return "no frames"
-        f = lambda ps: [(round(a - self.t0, 3), round((b - a) * 1e3, 1)) for a, b in ps]  # noqa: E731
-        return f"pauses >= 9 ms (start s, ms): ValveCommand {f(self.commands)}, PlantSensors {f(self.sensors)}"
+def excused_failsafes(plant: dict | None, controller: dict) -> list[float]:
+    """The controller's fail-safe times that a host stall of either node explains (no sample for
+    its 4 periods, 10 ms, before it)."""
+    out = []
+    for t, state in controller["state_changes"]:
+        if state == "FailSafe" and (host_stall_near(controller, t - 0.0125, t) or
+                                    (plant is not None and host_stall_near(plant, t - 0.0125, t))):
+            out.append(t)
+    return out
 
 
 def pid_alive(pid: int) -> bool:
@@ -365,9 +309,9 @@ __all__ = [
     "demo_port",
     "drain",
     "next_frame",
-    "Capture",
-    "silences",
-    "BusPauses",
+    "host_stall_near",
+    "excused_trips",
+    "excused_failsafes",
     "pid_alive",
     "child_pids",
 ]

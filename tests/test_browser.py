@@ -62,6 +62,10 @@ def test_paper_panels_show_data(screenshot):
     bands = np.linspace(int(h * 0.05), int(h * 0.745), 5).astype(int)
     counts = [int(chromatic[a:b, x0:x1].sum()) for a, b in zip(bands[:-1], bands[1:], strict=True)]
     assert all(c > 300 for c in counts), f"coloured pixels per paper panel: {counts}"
+    # Drawn series run across the panel; a legend alone holds a few dozen columns at its corner.
+    spans = [float(chromatic[a:b, x0:x1].any(axis=0).mean()) for a, b in zip(bands[:-1], bands[1:], strict=True)]
+    print(f"coloured pixels per paper panel {counts}, share of the panel's columns holding any {spans}")
+    assert all(f > 0.5 for f in spans), f"share of each panel's width a series covers: {spans}"
     # The series colours of the blueprint are there: x (blue) over x_d (orange), which it hides
     # wherever tracking is good, so the two count together; tracking error red; d_hat green.
     region = img[:, x0:x1]

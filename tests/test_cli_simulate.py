@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import pytest
+from figures import assert_series_drawn
 
 
 def hil(*args, cwd=None):
@@ -28,7 +29,8 @@ def test_simulate_exports_plots_and_table(tmp_path):
     pngs = sorted(p.name for p in (tmp_path / "plots").iterdir())
     assert pngs == ["paper-constant-control.png", "paper-constant-deadzone.png", "paper-constant-error.png",
                     "paper-constant-tracking.png"]
-    assert all((tmp_path / "plots" / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
+    for p in pngs:  # each panel draws its series, not just axes and a legend
+        assert_series_drawn(tmp_path / "plots" / p)
 
 
 def test_single_run_export_uses_the_given_path(tmp_path):

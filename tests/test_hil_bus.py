@@ -21,13 +21,14 @@ import pytest
 from helpers_hil import (
     DBC,
     RERUN_OFF,
-    BusPauses,
     bus_args,
     bus_config,
     default_signals,
     demo_port,
     drain,
     env,
+    excused_failsafes,
+    excused_trips,
     fresh_port,
     kill_group,
     load_reports,
@@ -71,12 +72,16 @@ def test_lockstep_demo_reproduces_simulate(tmp_path):
     rms_demo, rms_sim = rms_error(ra, period, 2 * period), rms_error(rb, period, 2 * period)
     rel = abs(rms_demo - rms_sim) / rms_sim
     early = ra["t"] < 10.0
-    dx = float(np.max(np.abs(ra["x"][early] - rb["x"][early])))
+    dx = np.abs(ra["x"] - rb["x"])
     print(f"2nd-period RMS: demo (lockstep over CAN) {rms_demo * 1e3:.4f} mm, simulate {rms_sim * 1e3:.4f} mm, "
-          f"relative difference {rel * 100:.3f} %; max |x_demo - x_sim| over the first 10 s {dx * 1e6:.3f} um; "
-          f"demo wall time {demo.wall_s:.1f} s")
-    assert rel < 0.05
-    assert dx < 5e-6  # the DBC position step is 2 um
+          f"relative difference {rel * 100:.4f} %; max |x_demo - x_sim| over the first 10 s "
+          f"{dx[early].max() * 1e6:.3f} um, over the run {dx.max() * 1e6:.1f} um; demo wall time {demo.wall_s:.1f} s")
+    # The only difference is the DBC's quantization of the sensors (2 um, 16 um/s, 0.25 mm/s^2): 0.81 um
+    # over the first 10 s; at a velocity reversal, where d(u) jumps, it can move the dead-zone's
+    # switch by a step, and x then differs by up to 0.16 mm for a moment; the RMS by 0.011 %.
+    assert rel < 0.05e-2
+    assert dx[early].max() < 1.5e-6
+    assert dx.max() < 0.25e-3
 
 
 def test_lockstep_demo_is_deterministic(tmp_path):
@@ -92,38 +97,17 @@ def test_lockstep_demo_is_deterministic(tmp_path):
 # ---------------------------------------------------------------------------------------- 2
 
 
-# A real-time run with more deadline misses than this had the host in one of its bad phases (calm
-# runs have well under 1 %): its tracking says nothing of the loop, and the run is made once more.
-BAD_HOST_MISS_FRACTION = 0.02
-
-
-def _bad_host_phase(plant_report: dict) -> bool:
-    misses = plant_report["deadline_misses"] / max(1, plant_report["control_periods"])
-    if misses > BAD_HOST_MISS_FRACTION:
-        print(f"host in a bad phase: {100 * misses:.1f} % deadline misses "
-              f"({plant_report['deadline_misses_in_stalls']} in stalls); running once more")
-        return True
-    return False
-
-
-def _tracking_ratio(run, tmp_path, lockstep_reference) -> tuple[float, dict]:
-    """RMS of a real-time ``run`` over the lockstep one, and the plant's report; run once more
-    after a bad host phase."""
-    ratio, plant = run(tmp_path / "1", lockstep_reference)
-    if abs(ratio - 1) > 0.05 and _bad_host_phase(plant):
-        ratio, plant = run(tmp_path / "2", lockstep_reference)
-    return ratio, plant
-
-
 def test_realtime_demo_tracks_like_lockstep_and_loses_no_frame(tmp_path, lockstep_reference):
-    ratio, plant = _tracking_ratio(_realtime_run, tmp_path, lockstep_reference)
-    assert abs(ratio - 1) <= 0.05
+    # Real time tracks within 0.1 % of lockstep in calm runs (1.000, 1.001); a host stall holds the
+    # command through its skipped steps, which can cost a few tenths of a percent more. Once, no retry.
+    ratio, plant = _realtime_run(tmp_path / "1", lockstep_reference)
+    assert abs(ratio - 1) <= 0.02
     # and as lockstep with the run's own median latency as its transport delay
     p50_ms = plant["latency_s"]["p50"] * 1e3
     run = run_hil(["demo", "--lockstep", "--latency", p50_ms, "--duration", REFERENCE_S, "--export",
                    tmp_path / "delayed.csv", *RERUN_OFF], timeout=180)
     assert run.returncode == 0, run
-    rms_rt = rms_error(read_csv(tmp_path / ("2" if (tmp_path / "2").exists() else "1") / "rt.csv"), 5.0, REFERENCE_S)
+    rms_rt = rms_error(read_csv(tmp_path / "1" / "rt.csv"), 5.0, REFERENCE_S)
     rms_delayed = rms_error(read_csv(tmp_path / "delayed.csv"), 5.0, REFERENCE_S)
     print(f"lockstep at the run's median latency {p50_ms:.3f} ms: RMS 5..20 s {rms_delayed * 1e3:.4f} mm, "
           f"real time {rms_rt * 1e3:.4f} mm")
@@ -238,8 +222,8 @@ def _receive_until(bus, capture, t_end):
 
 
 def test_injected_frames_are_counted_per_reason_and_do_not_disturb_the_loop(tmp_path, lockstep_reference):
-    ratio, _ = _tracking_ratio(_injection_run, tmp_path, lockstep_reference)
-    assert abs(ratio - 1) <= 0.05
+    ratio, _ = _injection_run(tmp_path / "1", lockstep_reference)
+    assert abs(ratio - 1) <= 0.02  # the injected frames are rejected: the loop tracks as without them
 
 
 def _injection_run(tmp_path, lockstep_reference):
@@ -324,16 +308,12 @@ def _injection_run(tmp_path, lockstep_reference):
     rms_ref = rms_error(lockstep_reference, 5.0, duration)
     print(f"RMS 5..{duration:g} s: with injection {rms_inj * 1e3:.3f} mm, lockstep reference {rms_ref * 1e3:.3f} mm; "
           f"plant deadline misses {p['deadline_misses']}, controller stale periods {c['stale_periods']}")
-    # No watchdog trip and no fail-safe, except where the other node alone went silent on the bus
-    # (see BusPauses): injected frames never cost a node its accepted frames.
-    pauses = BusPauses(capture)
-    print(pauses.describe())
-    for trip in p["watchdog_trips"]:
-        assert pauses.controller_hiccup(trip["t"]), (trip, pauses.describe())
+    # No watchdog trip and no fail-safe, except where a node's report shows its host held it up:
+    # injected frames never cost a node its accepted frames.
+    assert excused_trips(p, c) == p["watchdog_trips"], (p["watchdog_trips"], p["host_stalls_s"], c["host_stalls_s"])
     failsafe_at = [t for t, s in c["state_changes"] if s == "FailSafe"]
     assert len(failsafe_at) == c["stale_sensor_events"]
-    for t in failsafe_at:
-        assert pauses.plant_hiccup(t), (t, pauses.describe())
+    assert excused_failsafes(p, c) == failsafe_at, (failsafe_at, p["host_stalls_s"], c["host_stalls_s"])
     assert [t for t, s in p["state_changes"] if s == "FailSafe"] == [trip["t"] for trip in p["watchdog_trips"]]
     for rep in (p, c):
         assert rep["exit_status"] == 0

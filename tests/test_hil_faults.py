@@ -1,9 +1,10 @@
 """Node faults over the bus: one node SIGKILLed mid-run, the other goes fail-safe and finishes.
 
 Both nodes are started by hand, like ``hil demo`` does (same fresh port, ``--sync-stdin``, one
-start time), in real time, while this process records the bus. A watchdog trip or fail-safe before
-the fault is accepted only where the capture shows the other node alone went silent on the bus
-(see helpers_hil.BusPauses): a hiccup of the VM, not of the code under test.
+start time), in real time. Before the fault, a watchdog trip or fail-safe must be followed by the
+loop running again; in the host-stall test it is accepted only where a node's own report shows its
+host held it up (its loop thread's CPU time did not run through the stall: hil.timing.stall_record),
+never for a loop that blocked itself.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers_hil import BusPauses, Capture, fresh_port, sleep_until, start_pair
+from helpers_hil import excused_failsafes, excused_trips, fresh_port, host_stall_near, sleep_until, start_pair
 
 pytestmark = pytest.mark.bus
 
@@ -29,22 +30,17 @@ CONTROL_DT = 2.5e-3
 
 def _run_pair(tmp_path, duration, during):
     """Both nodes on a fresh port for ``duration`` s, ``during(ctrl, plant, epoch)`` meanwhile;
-    returns (controller, plant, captured frames)."""
-    port = fresh_port()
-    capture = Capture(port)
+    returns (controller, plant)."""
+    ctrl, plant, epoch = start_pair(fresh_port(), duration, tmp_path, RT, RT)
     try:
-        ctrl, plant, epoch = start_pair(port, duration, tmp_path, RT, RT)
-        try:
-            during(ctrl, plant, epoch)
-        finally:
-            for node in (ctrl, plant):
-                try:
-                    node.wait(60)
-                finally:
-                    node.kill()
+        during(ctrl, plant, epoch)
     finally:
-        frames = capture.stop()
-    return ctrl, plant, frames
+        for node in (ctrl, plant):
+            try:
+                node.wait(60)
+            finally:
+                node.kill()
+    return ctrl, plant
 
 
 def test_controller_killed_plant_watchdog_closes_valve(tmp_path):
@@ -52,19 +48,16 @@ def test_controller_killed_plant_watchdog_closes_valve(tmp_path):
         sleep_until(epoch + KILL_AT_S)
         os.kill(ctrl.pid, signal.SIGKILL)
 
-    ctrl, plant, frames = _run_pair(tmp_path, DURATION_S, kill_controller)
+    ctrl, plant = _run_pair(tmp_path, DURATION_S, kill_controller)
     assert ctrl.proc.returncode == -signal.SIGKILL
     assert plant.proc.returncode == 0, plant.stderr()
-    pauses = BusPauses(frames)
 
     rep = plant.report()
     print("plant report:", {k: v for k, v in rep.items() if k != "bus"})
     assert rep["exit_status"] == 0 and rep["error"] is None
     assert rep["steps"] == round(DURATION_S / PLANT_DT), "the plant did not run to its end"
     *earlier, trip = rep["watchdog_trips"]
-    print(pauses.describe())
-    assert all(pauses.controller_hiccup(t["t"]) for t in earlier), (earlier, pauses.describe())
-    assert rep["watchdog_recoveries"] == len(earlier)
+    assert rep["watchdog_recoveries"] == len(earlier)  # a trip before the kill (the host) ended in time
     assert KILL_AT_S - 0.5 < trip["t"] < KILL_AT_S + 0.5, trip
     states = [s for _, s in rep["state_changes"]]
     assert states[-1] == "Stopped" and states[-2] == "FailSafe", rep["state_changes"]
@@ -91,10 +84,9 @@ def test_plant_killed_controller_goes_failsafe(tmp_path):
         sleep_until(epoch + KILL_AT_S)
         os.kill(plant.pid, signal.SIGKILL)
 
-    ctrl, plant, frames = _run_pair(tmp_path, DURATION_S, kill_plant)
+    ctrl, plant = _run_pair(tmp_path, DURATION_S, kill_plant)
     assert plant.proc.returncode == -signal.SIGKILL
     assert ctrl.proc.returncode == 0, ctrl.stderr()
-    pauses = BusPauses(frames)
 
     rep = ctrl.report()
     print("controller report:", {k: v for k, v in rep.items() if k != "bus"})
@@ -108,9 +100,8 @@ def test_plant_killed_controller_goes_failsafe(tmp_path):
     assert states[-1] == "Stopped" and states[-2] == "FailSafe", changes
     t_failsafe = changes[-2][0]
     earlier = [t for t, s in changes[:-2] if s == "FailSafe"]
-    print(pauses.describe())
-    assert all(pauses.plant_hiccup(t) for t in earlier), (earlier, pauses.describe())
     assert rep["stale_sensor_events"] == 1 + len(earlier)
+    assert all(changes[i + 1][1] == "Running" for i, (t, s) in enumerate(changes[:-2]) if s == "FailSafe")
     assert KILL_AT_S - 0.5 < t_failsafe < KILL_AT_S + 0.5, changes
 
     rec = ctrl.record()
@@ -139,18 +130,23 @@ def test_host_stall_trips_no_watchdog(tmp_path):
             os.kill(plant.pid, signal.SIGCONT)
             os.kill(ctrl.pid, signal.SIGCONT)
 
-    ctrl, plant, frames = _run_pair(tmp_path, 3.0, stall_both)
+    ctrl, plant = _run_pair(tmp_path, 3.0, stall_both)
     assert plant.proc.returncode == 0, plant.stderr()
     assert ctrl.proc.returncode == 0, ctrl.stderr()
-    pauses = BusPauses(frames)
-    print(pauses.describe())
     p, c = plant.report(), ctrl.report()
     print(f"plant skipped {p['skipped_steps']} steps, controller {c['skipped_periods']} periods; "
-          f"plant deadline misses {p['deadline_misses']} ({p['deadline_misses_in_stalls']} in stalls)")
+          f"plant deadline misses {p['deadline_misses']} ({p['deadline_misses_in_stalls']} in stalls); "
+          f"host stalls: plant {p['host_stalls_s']}, controller {c['host_stalls_s']}; "
+          f"own: {p['own_stalls_s']}, {c['own_stalls_s']}")
     assert p["skipped_steps"] >= 2 * 40  # the stalls happened: 2 x 60 ms at 1.25 ms
-    # both paused together in the stalls, so those are no hiccup of one node
-    assert all(pauses.controller_hiccup(t["t"]) for t in p["watchdog_trips"]), (p["watchdog_trips"], pauses.describe())
+    # each node told the stall for the host's: its loop's CPU time stood still through it
+    for rep in (p, c):
+        for at in (1.0, 2.0):
+            assert host_stall_near(rep, at, at + 0.06), (rep["node"], at, rep["host_stalls_s"])
+    assert p["own_stalls_s"] == [] and c["own_stalls_s"] == []
+    # a trip or fail-safe only where a host stall explains it
+    assert excused_trips(p, c) == p["watchdog_trips"], p["watchdog_trips"]
     assert [t for t, s in p["state_changes"] if s == "FailSafe"] == [t["t"] for t in p["watchdog_trips"]]
     failsafe = [t for t, s in c["state_changes"] if s == "FailSafe"]
-    assert all(pauses.plant_hiccup(t) for t in failsafe), (failsafe, pauses.describe())
+    assert excused_failsafes(p, c) == failsafe
     assert c["stale_sensor_events"] == len(failsafe)

@@ -196,6 +196,11 @@ import pytest  # noqa: E402
 pytestmark = pytest.mark.netns
 
 
+def _not_permitted(text: str) -> bool:
+    """Whether a failure is the machine refusing namespaces (a skip), not something broken (a failure)."""
+    return any(w in text for w in ("Operation not permitted", "Permission denied", "EPERM"))
+
+
 def _run(*args: str) -> None:
     proc = subprocess.run(args, capture_output=True, text=True, timeout=30)
     if proc.returncode != 0:
@@ -231,7 +236,9 @@ def netns_pair(tmp_path):
                  "dev", VETH_A)
             _run("ip", "netns", "exec", ns_a, "true")
         except (RuntimeError, OSError, subprocess.SubprocessError) as exc:
-            pytest.skip(f"cannot create private network namespaces: {exc}")
+            if _not_permitted(str(exc)):
+                pytest.skip(f"this machine does not permit private network namespaces: {exc}")
+            pytest.fail(f"setting up the private network namespaces failed: {exc}")
         yield ns_a, ns_b
     finally:
         for ns in created:
@@ -361,7 +368,9 @@ def _in_private_netns(setup: str, tmp_path) -> str:
         capture_output=True, text=True, timeout=60, env=_child_env(tmp_path),
     )
     if proc.returncode != 0 and "unshare" in proc.stderr:
-        pytest.skip(f"unshare -n failed: {proc.stderr.strip()}")
+        if _not_permitted(proc.stderr):
+            pytest.skip(f"this machine does not permit unshare -n: {proc.stderr.strip()}")
+        pytest.fail(f"unshare -n failed: {proc.stderr.strip()}")
     return proc.stdout
 
 

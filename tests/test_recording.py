@@ -11,6 +11,7 @@ import sys
 
 import numpy as np
 import pytest
+from figures import assert_series_drawn
 
 from hil.telemetry import read_recording
 from hil.telemetry.blueprint import (
@@ -89,6 +90,8 @@ def test_report_regenerates_figures_and_metrics(run, tmp_path):
     assert "RMS 1st [mm]" in r.stdout
     assert sorted(p.name for p in tmp_path.glob("*.png")) == [
         "run-control.png", "run-deadzone.png", "run-error.png", "run-tracking.png"]
+    for p in tmp_path.glob("*.png"):
+        assert_series_drawn(p)
     with open(tmp_path / "again.csv") as f:
         again = list(csv.DictReader(f))
     x = np.array([float(row["x"]) for row in again])

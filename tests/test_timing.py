@@ -357,3 +357,19 @@ def test_background_threads_go_idle_and_the_loop_thread_does_not():
     changed, worker_idle, loop_unchanged, again = out.stdout.split()
     assert int(changed) >= 1 and worker_idle == "True" and loop_unchanged == "True"
     assert again == "0"  # nothing left to change
+
+
+def test_a_stall_is_told_from_the_loops_own_work():
+    """The host holding the process up adds no CPU time to the loop thread; a loop that computes
+    through its deadlines does (hil.timing.stall_record)."""
+    now, cpu = [0.0], [0.0]
+    pacer = Pacer(1e-3, spin_s=0.0, clock=lambda: now[0], start=0.0, sleep=lambda s: now.__setitem__(0, now[0] + s),
+                  cpu_clock=lambda: cpu[0])
+    pacer.wait()
+    now[0] += 0.050  # held up 50 ms, its thread off the CPU
+    assert pacer.wait() == 49 and pacer.last_stall["own"] is False
+    now[0] += 0.020
+    cpu[0] += 0.020  # a 20 ms computation of its own
+    assert pacer.wait() == 19 and pacer.last_stall["own"] is True
+    assert [s["own"] for s in pacer.stalls] == [False, True]
+    assert pacer.stalls[0]["wall_s"] == pytest.approx(0.050)  # since the wake-up before

@@ -47,7 +47,7 @@ class CommandTiming:
         self.misses_in_stalls = 0
         self.miss_details: list[tuple[float, str, int, float]] = []  # (t, kind, periods, gap), the first ones
         self._stalls: deque[tuple[float, float]] = deque(maxlen=64)  # (start, end) of recent host stalls
-        self.stalls: list[tuple[float, float]] = []  # the first ones, for the report
+        self.stalls: list[tuple[float, float, bool]] = []  # (start, end, own), the first ones, for the report
         self.last_latency = math.nan
         self.ended_at: float | None = None
         self.peer_stopped = False
@@ -57,11 +57,13 @@ class CommandTiming:
     def sample_sent(self, counter: int, t_sample: float) -> None:
         self._samples.append((counter, t_sample))
 
-    def stalled(self, t0: float, t1: float) -> None:
-        """The plant's host stalled from t0 to t1 (the plant skipped its steps in between)."""
-        self._stalls.append((t0, t1))
+    def stalled(self, t0: float, t1: float, own: bool = False) -> None:
+        """The plant skipped its steps from t0 to t1: its host held it up, or (``own``) it blocked
+        itself, which is no excuse for the misses in it."""
+        if not own:
+            self._stalls.append((t0, t1))
         if len(self.stalls) < MAX_MISS_DETAILS:
-            self.stalls.append((t0, t1))
+            self.stalls.append((t0, t1, own))
 
     def sample_time(self, echo: int, before: float = math.inf) -> float | None:
         """The time of the newest sample with alive counter ``echo`` taken at or before ``before``."""
@@ -138,7 +140,8 @@ class CommandTiming:
             "deadline_misses_by_kind": self.misses_by_kind(),
             "deadline_miss_details": [{"t_s": t, "kind": k, "periods": n, "gap_s": g}
                                       for t, k, n, g in self.miss_details],
-            "host_stalls_s": self.stalls,
+            "host_stalls_s": [(a, b) for a, b, own in self.stalls if not own],
+            "own_stalls_s": [(a, b) for a, b, own in self.stalls if own],
             "deadline_definition": (f"a control period that brought the plant no new command: a gap between "
                                     f"commands of more than {self.T * 1e3:g} ms + {self.tolerance * 1e3:g} ms"),
             "miss_tolerance_s": self.tolerance,

@@ -96,7 +96,7 @@ class ControllerNode(TimingModels, NodeBase):
         self.steps_done = 0
         self.overruns = 0  # periods whose work ran past the next period's start
         self.skipped_periods = 0  # periods skipped in host stalls
-        self.skips: list[tuple[float, int]] = []  # (reference time, periods) of each stall, the first ones
+        self.skips: list[tuple[float, int, bool]] = []  # (reference time, periods, own) of each stall
         self.stale_periods = 0  # periods run with the held sample
         self.sample_age = TimingStats()  # from a sample's arrival to the law's run with it
         self.plant_state = None
@@ -301,6 +301,7 @@ class ControllerNode(TimingModels, NodeBase):
             "plausibility_faults": self.app.plausibility_events,
             "loop_overruns": self.overruns,
             "skipped_periods": self.skipped_periods,
-            "host_stalls_s": self.skips,
+            "host_stalls_s": [(t, n) for t, n, own in self.skips if not own],
+            "own_stalls_s": [(t, n) for t, n, own in self.skips if own],
             "plant_state": self.plant_state,
         }

@@ -247,7 +247,7 @@ class PlantNode(NodeBase):
                 # The host stalled: no frames for the skipped instants; the physics integrates them
                 # with the commands that arrived meanwhile, each at its own time.
                 self.skipped_steps += skipped
-                self.timing.stalled(self.plant.t, instant * h)
+                self.timing.stalled(self.plant.t, instant * h, own=pacer.last_stall["own"])
             rows = []
             while self.plant.steps < instant:
                 rows.append(self._step(ran=instant - self.plant.steps <= 1 or not skipped))

@@ -17,7 +17,9 @@ bus handling and the control period (:meth:`_control`).
 from __future__ import annotations
 
 import os
+import time
 
+from ..timing import stall_record
 from .base import START_LEAD_S
 from .port import EMPTY
 
@@ -27,12 +29,13 @@ SAMPLE_SPIN_S = 0.3e-3
 
 
 class TimingModels:
-    def _skipped(self, n: int, t_ref: float) -> None:
-        """``n`` periods skipped in a host stall that ended at reference time ``t_ref``."""
+    def _skipped(self, n: int, t_ref: float, stall: dict) -> None:
+        """``n`` periods skipped in a stall that ended at reference time ``t_ref``; ``stall`` says
+        whether the loop itself ran through it (:func:`hil.timing.stall_record`)."""
         if n > 0:
             self.skipped_periods += n
             if len(self.skips) < 10_000:
-                self.skips.append((t_ref, n))
+                self.skips.append((t_ref, n, stall["own"]))
     def _period(self, t_ref: float, sample: tuple | None, woke: float, next_due: float) -> None:
         """One real-time period from its wake-up: the law, its work, an overrun past ``next_due``."""
         self._control(t_ref, sample, woke)
@@ -69,7 +72,7 @@ class TimingModels:
                     continue
                 tick0, self.origin = pacer.tick, period
             elif skipped:
-                self._skipped(skipped, (pacer.tick - tick0) * T)
+                self._skipped(skipped, (pacer.tick - tick0) * T, pacer.last_stall)
             t_ref = (pacer.tick - tick0) * T
             if self._done(t_ref):
                 break
@@ -82,6 +85,7 @@ class TimingModels:
         give_up = clock() + cfg.start_wait_s
         timeout = cfg.trigger_timeout_s
         expected = None  # when the next trigger frame is due
+        last_mark = (clock(), time.thread_time())  # wall and own CPU time at the last wake-up
         while True:
             if expected is None:
                 got = self.port.heartbeat_until(self._heartbeat, self._handle, give_up - clock(),
@@ -91,6 +95,7 @@ class TimingModels:
             else:
                 got = self._wait_trigger(expected, expected + timeout, warm)
             woke = clock()
+            mark, last_mark = last_mark, (woke, time.thread_time())
             if got:
                 self._drain()  # frames queued behind the trigger (a held-up node): use the newest
             young = self._young_sample(woke)
@@ -99,14 +104,14 @@ class TimingModels:
                 if self.origin is None:
                     self.origin = arrival
                 elif arrival > expected + T:
-                    self._skipped(int((arrival - expected) // T), arrival - self.origin)
+                    self._skipped(int((arrival - expected) // T), arrival - self.origin, self._stall(mark, woke))
                 t_ref = arrival - self.origin
                 sample = young
                 expected = arrival + T
             elif expected is not None and woke >= expected + timeout:
                 # no trigger in time: the period runs with the newest sample if it is young, else holds
                 missed = int((woke - expected - timeout) // T)
-                self._skipped(missed, woke - self.origin)
+                self._skipped(missed, woke - self.origin, self._stall(mark, woke))
                 expected += missed * T
                 t_ref = expected - self.origin
                 sample = young
@@ -116,6 +121,10 @@ class TimingModels:
             if self._done(t_ref):
                 break
             self._period(t_ref, sample, woke, expected)
+
+    @staticmethod
+    def _stall(mark: tuple[float, float], woke: float) -> dict:
+        return stall_record(woke, woke - mark[0], time.thread_time() - mark[1], 1)
 
     def _wait_trigger(self, expected: float, deadline: float, warm) -> bool:
         """Receive until a trigger frame or ``deadline``: asleep in select (an idle window for

@@ -161,8 +161,10 @@ def test_demo_splits_a_real_time_run(tmp_path):
         ab = rep["telemetry_ab"]
         assert ab["period_s"] == 1.5 and ab["settle_s"] == 0.75
         for side in ("on", "off"):
-            # every step that ran counts; a host stall's skipped steps have no work of their own
-            assert 0.5 * 2 * per_window <= ab[side]["steps"] <= 2 * per_window, (side, ab)
+            # every step that ran counts; a host stall's skipped steps have no work of their own. A
+            # sample-triggered period whose frame came after its fallback ran runs twice (held, then
+            # with the frame): up to 2 % more
+            assert 0.5 * 2 * per_window <= ab[side]["steps"] <= 1.02 * 2 * per_window, (side, ab)
             assert ab[side]["work_s"]["p50"] > 0
     p = plant["telemetry_ab"]
     assert [w[0] for w in p["windows"]] == [0, 1, 2, 3]

@@ -120,25 +120,35 @@ def _exact_rejections(o: Outcome, node: str, reason: str) -> Verdict:
     return Verdict(ok, f"{n} rejected as {reason} at the {node}, {injected} injected", None, True, n)
 
 
-HOST_MISSES_PER_S = 4  # what this VM adds outside its stalls in a bad second (docs/benchmarks.md)
+def _misses(o: Outcome, t0: float, t1: float) -> int:
+    return sum(d["periods"] for d in o.plant["deadline_miss_details"] if t0 <= d["t_s"] < t1)
 
 
-def _misses(o: Outcome, t0: float, t1: float, kind: str | None = None) -> int:
-    return sum(d["periods"] for d in o.plant["deadline_miss_details"]
-               if t0 <= d["t_s"] < t1 and (kind is None or d["kind"] == kind))
+def _host_stall(o: Outcome, t0: float, t1: float, margin: float = 0.02) -> bool:
+    """Whether a node's report shows its host held it up (not its own work) around [t0, t1]."""
+    spans = [tuple(x) for x in (o.plant or {}).get("host_stalls_s", [])]
+    spans += [(t - n * T, t) for t, n in (o.controller or {}).get("host_stalls_s", [])]
+    return any(a - margin <= t1 and t0 <= b + margin for a, b in spans)
 
 
-def _extra_allowed(o: Outcome, t0: float, t1: float) -> int:
-    """Misses the host may add in [t0, t1) on its own: those in its stalls, and a few more."""
-    return _misses(o, t0, t1, "stall") + math.ceil(HOST_MISSES_PER_S * (t1 - t0))
+def _unexcused_trips(o: Outcome, t0: float, t1: float) -> list[dict]:
+    return [t for t in o.trips(t0, t1) if not _host_stall(o, t["t"] - t["since_last_command_ms"] * 1e-3, t["t"])]
+
+
+def _applied_all_but(o: Outcome, dropped: int) -> tuple[bool, str]:
+    """Every command sent was applied, but ``dropped``: the accounting, which no host noise changes."""
+    sent, applied = o.controller["bus"]["sent"]["ValveCommand"], o.plant["commands"]
+    return 0 <= sent - dropped - applied <= 2, f"{applied} of {sent} sent applied"  # 2: sent as the plant stopped
 
 
 def _drop_every(o: Outcome) -> Verdict:
-    misses, injected = _misses(o, AT, 3.1), o.injected()
-    # One miss per drop (E2E_MaxDeltaCounter 2: the next command is taken). A command late by the
-    # host can move a drop's miss just before the window, and the host adds some of its own.
-    ok = not o.trips(AT, 3.1) and injected - 1 <= misses <= injected + _extra_allowed(o, AT, 3.1)
-    return Verdict(ok, f"{misses} periods missed for {injected} commands dropped, no watchdog trip", None, True)
+    # Each drop costs its own period only (E2E_MaxDeltaCounter 2: the next command is taken); the
+    # misses also hold the host's own, so the check is the accounting, and no watchdog trip.
+    injected = o.injected()
+    ok, applied = _applied_all_but(o, injected)
+    ok = ok and not _unexcused_trips(o, AT, 3.1)
+    return Verdict(ok, f"{injected} dropped, {applied}, {_misses(o, AT, 3.1)} periods missed, no watchdog trip",
+                   None, True)
 
 
 def _delay(o: Outcome) -> Verdict:
@@ -146,7 +156,7 @@ def _delay(o: Outcome) -> Verdict:
     m = (rec["command_t"] >= AT + 0.1) & (rec["command_t"] < 2.9)
     lat = rec["command_t"][m] - rec["command_t_sample"][m]
     p50 = float(np.median(lat)) if lat.size else math.nan
-    ok = 2.0e-3 <= p50 <= 3.0e-3 and not o.trips(AT, 3.1)
+    ok = 2.0e-3 <= p50 <= 3.0e-3 and not _unexcused_trips(o, AT, 3.1)
     return Verdict(ok, f"latency p50 {p50 * 1e3:.2f} ms in the window (the physics sees the delay), no trip",
                    None, True)
 
@@ -164,7 +174,7 @@ def _corrupt_commands(o: Outcome) -> Verdict:
 
 def _no_failsafe(o: Outcome) -> Verdict:
     fs = o.first("controller", "FailSafe", AT)
-    ok = fs is None and o.controller["stale_periods"] >= 1
+    ok = (fs is None or _host_stall(o, fs - 4 * T - 0.005, fs)) and o.controller["stale_periods"] >= 1
     return Verdict(ok, f"{o.controller['stale_periods']} stale periods, "
                        + ("no fail-safe" if fs is None else f"fail-safe at {fs:.4f} s"), None, True)
 
@@ -182,8 +192,10 @@ def _offset(o: Outcome, base: Outcome | None, by_mm: float) -> Verdict:
 
 def _flood(o: Outcome) -> Verdict:
     n, injected = o.codec("controller", "unknown_id"), o.injected()
-    misses = sum(d["periods"] for d in o.plant["deadline_miss_details"] if AT <= d["t_s"] < 3.1)
-    ok = (injected > 0 and n == injected and not o.trips(AT) and o.first("controller", "FailSafe", AT) is None
+    misses = _misses(o, AT, 3.1)
+    fs = o.first("controller", "FailSafe", AT)
+    ok = (injected > 0 and n == injected and not _unexcused_trips(o, AT, 3.1)
+          and (fs is None or _host_stall(o, fs - 4 * T - 0.005, fs))
           and o.running_at_end("plant") and o.running_at_end("controller"))
     return Verdict(ok, f"{n} counted as unknown IDs by the controller of {injected} sent; no watchdog trip, no "
                        f"fail-safe; {misses} periods missed in its second (the flood loads the nodes' CPU)",
@@ -256,10 +268,10 @@ def cases() -> list[Case]:
 
 def _reorder(o: Outcome) -> Verdict:
     gaps, injected = o.codec("plant", "counter_gap"), o.injected()
-    misses = _misses(o, AT, 2.6)
-    ok = gaps == injected and not o.trips(AT, 2.6) and injected - 1 <= misses <= injected + _extra_allowed(o, AT, 2.6)
-    return Verdict(ok, f"{gaps} older frames rejected as counter gaps, {misses} periods missed, no watchdog trip",
-                   None, True, gaps)
+    ok, applied = _applied_all_but(o, gaps)
+    ok = ok and gaps == injected and not _unexcused_trips(o, AT, 2.6)
+    return Verdict(ok, f"{gaps} older frames rejected as counter gaps, {applied}, {_misses(o, AT, 2.6)} periods "
+                       "missed, no watchdog trip", None, True, gaps)
 
 
 def _killed_controller(o: Outcome) -> Verdict:

@@ -127,7 +127,8 @@ def _alone(tmp_path, trigger: str, first: str, offset_ms: float, lockstep_refere
 ])
 def test_nodes_started_alone_work_at_any_phase(tmp_path, trigger, first, offset_ms, lockstep_reference):
     p, c, ratio = _alone(tmp_path, trigger, first, offset_ms, lockstep_reference)
-    assert p["deadline_misses"] < 0.01 * p["control_periods"]
+    # a phase that locks the nodes into missing gave 98 %; what the host's own stalls add is not the nodes'
+    assert p["deadline_misses"] - p["deadline_misses_in_stalls"] < 0.01 * p["control_periods"]
     assert p["control_periods"] == pytest.approx(REFERENCE_S / T, rel=0.002)
     assert c["steps"] >= 0.99 * REFERENCE_S / T
     assert abs(ratio - 1) <= 0.05
@@ -161,7 +162,6 @@ def test_a_controller_written_elsewhere_drives_the_plant(tmp_path):
     print(f"outside controller sent {len(sent)} commands; plant received {p['commands']}, misses "
           f"{p['deadline_misses']} of {p['control_periods']}, latency p50 {p['latency_s']['p50'] * 1e6:.0f} us")
     assert p["bus"]["codec"]["rejected"] == 0, p["bus"]["codec"]
-    assert p["deadline_misses"] < 0.01 * p["control_periods"]
     # the plant took every command in, in order, at the voltage sent, and answered to its sample
     n = p["commands"]
     end = p["origin_s"] + p["sim_time_s"]  # the plant's last step, on the shared clock
@@ -176,6 +176,17 @@ def test_a_controller_written_elsewhere_drives_the_plant(tmp_path):
     assert live.mean() > 0.8
     np.testing.assert_allclose(rec["u"][live], rec["command_u"][newest[live]], atol=1e-12)
     assert np.ptp(rec["u"][live]) > 1.0  # it moved the valve, not a constant
+    # The misses mean the same whoever sends: those the plant counted are the sender's own late
+    # sends (by its clock), but for a gap that the transport's jitter moves across the 3.5 ms line.
+    own = _misses(np.diff(sent[:n, 0]))
+    print(f"misses: {p['deadline_misses']} counted by the plant, {own} in the outside controller's own send times")
+    assert abs(p["deadline_misses"] - own) <= 2 + 0.001 * n
+    assert p["deadline_misses"] - own < 0.0025 * p["control_periods"]
+
+
+def _misses(gaps: np.ndarray, tolerance: float = 1e-3) -> int:
+    """Control periods without a command in these gaps, as hil.nodes.command_timing counts them."""
+    return int(np.maximum(np.ceil((gaps - tolerance) / T - 1e-9) - 1, 0).sum())
 
 
 # ------------------------------------------------------------------------- the latency model

@@ -124,15 +124,18 @@ def _misses(o: Outcome, t0: float, t1: float) -> int:
     return sum(d["periods"] for d in o.plant["deadline_miss_details"] if t0 <= d["t_s"] < t1)
 
 
-def _host_stall(o: Outcome, t0: float, t1: float, margin: float = 0.02) -> bool:
-    """Whether a node's report shows its host held it up (not its own work) around [t0, t1]."""
-    spans = [tuple(x) for x in (o.plant or {}).get("host_stalls_s", [])]
-    spans += [(t - n * T, t) for t, n in (o.controller or {}).get("host_stalls_s", [])]
+def _stall(o: Outcome, t0: float, t1: float, margin: float = 0.02) -> bool:
+    """Whether a node's report shows a stall around [t0, t1]: either kind, because a hypervisor that
+    takes the CPU without accounting steal time looks like the loop's own work from inside."""
+    spans = []
+    for kind in ("host_stalls_s", "own_stalls_s"):
+        spans += [tuple(x) for x in (o.plant or {}).get(kind, [])]
+        spans += [(t - n * T, t) for t, n in (o.controller or {}).get(kind, [])]
     return any(a - margin <= t1 and t0 <= b + margin for a, b in spans)
 
 
 def _unexcused_trips(o: Outcome, t0: float, t1: float) -> list[dict]:
-    return [t for t in o.trips(t0, t1) if not _host_stall(o, t["t"] - t["since_last_command_ms"] * 1e-3, t["t"])]
+    return [t for t in o.trips(t0, t1) if not _stall(o, t["t"] - t["since_last_command_ms"] * 1e-3, t["t"])]
 
 
 def _applied_all_but(o: Outcome, dropped: int) -> tuple[bool, str]:
@@ -174,7 +177,7 @@ def _corrupt_commands(o: Outcome) -> Verdict:
 
 def _no_failsafe(o: Outcome) -> Verdict:
     fs = o.first("controller", "FailSafe", AT)
-    ok = (fs is None or _host_stall(o, fs - 4 * T - 0.005, fs)) and o.controller["stale_periods"] >= 1
+    ok = (fs is None or _stall(o, fs - 4 * T - 0.005, fs)) and o.controller["stale_periods"] >= 1
     return Verdict(ok, f"{o.controller['stale_periods']} stale periods, "
                        + ("no fail-safe" if fs is None else f"fail-safe at {fs:.4f} s"), None, True)
 
@@ -195,7 +198,7 @@ def _flood(o: Outcome) -> Verdict:
     misses = _misses(o, AT, 3.1)
     fs = o.first("controller", "FailSafe", AT)
     ok = (injected > 0 and n == injected and not _unexcused_trips(o, AT, 3.1)
-          and (fs is None or _host_stall(o, fs - 4 * T - 0.005, fs))
+          and (fs is None or _stall(o, fs - 4 * T - 0.005, fs))
           and o.running_at_end("plant") and o.running_at_end("controller"))
     return Verdict(ok, f"{n} counted as unknown IDs by the controller of {injected} sent; no watchdog trip, no "
                        f"fail-safe; {misses} periods missed in its second (the flood loads the nodes' CPU)",

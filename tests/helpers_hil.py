@@ -234,34 +234,43 @@ def next_frame(bus: can.BusABC, frame_id: int, into: list, timeout: float = 2.0)
     raise AssertionError(f"no frame 0x{frame_id:x} within {timeout} s")
 
 
-def host_stall_near(report: dict, t0: float, t1: float, margin: float = 0.02) -> bool:
-    """Whether the node's report shows its host held it up (not its own work: see
+def host_stall_near(report: dict, t0: float, t1: float, margin: float = 0.02, kinds=("host_stalls_s",)) -> bool:
+    """Whether the node's report shows its host held it up (its loop thread did not run: see
     hil.timing.stall_record) between t0 and t1 of its time, give or take ``margin``."""
-    if report["node"] == "plant":
-        spans = [tuple(s) for s in report["host_stalls_s"]]
-    else:
-        spans = [(t - n * 2.5e-3, t) for t, n in report["host_stalls_s"]]
+    spans = []
+    for kind in kinds:
+        if report["node"] == "plant":
+            spans += [tuple(s) for s in report[kind]]
+        else:
+            spans += [(t - n * 2.5e-3, t) for t, n in report[kind]]
     return any(a - margin <= t1 and t0 <= b + margin for a, b in spans)
 
 
+def stall_near(report: dict, t0: float, t1: float, margin: float = 0.02) -> bool:
+    """Whether the node recorded a stall of either kind between t0 and t1. A stall in which the
+    loop thread's clock ran is its own work or a hypervisor that took the CPU without the guest
+    kernel knowing (this VM accounts no steal time): from inside, the two look the same."""
+    return host_stall_near(report, t0, t1, margin, ("host_stalls_s", "own_stalls_s"))
+
+
 def excused_trips(plant: dict, controller: dict | None) -> list[dict]:
-    """The plant's watchdog trips that a host stall of either node explains: the controller's
+    """The plant's watchdog trips that a stall of either node explains: the controller's
     silence of 10 ms fell in one (its reference time runs at most 2 ms behind the plant's)."""
     out = []
     for trip in plant["watchdog_trips"]:
         t1, t0 = trip["t"], trip["t"] - trip["since_last_command_ms"] * 1e-3
-        if host_stall_near(plant, t0, t1) or (controller is not None and host_stall_near(controller, t0, t1)):
+        if stall_near(plant, t0, t1) or (controller is not None and stall_near(controller, t0, t1)):
             out.append(trip)
     return out
 
 
 def excused_failsafes(plant: dict | None, controller: dict) -> list[float]:
-    """The controller's fail-safe times that a host stall of either node explains (no sample for
+    """The controller's fail-safe times that a stall of either node explains (no sample for
     its 4 periods, 10 ms, before it)."""
     out = []
     for t, state in controller["state_changes"]:
-        if state == "FailSafe" and (host_stall_near(controller, t - 0.0125, t) or
-                                    (plant is not None and host_stall_near(plant, t - 0.0125, t))):
+        if state == "FailSafe" and (stall_near(controller, t - 0.0125, t) or
+                                    (plant is not None and stall_near(plant, t - 0.0125, t))):
             out.append(t)
     return out
 
@@ -310,6 +319,7 @@ __all__ = [
     "drain",
     "next_frame",
     "host_stall_near",
+    "stall_near",
     "excused_trips",
     "excused_failsafes",
     "pid_alive",

@@ -305,12 +305,13 @@ def _injection_run(tmp_path, lockstep_reference):
     rms_ref = rms_error(lockstep_reference, 5.0, duration)
     print(f"RMS 5..{duration:g} s: with injection {rms_inj * 1e3:.3f} mm, lockstep reference {rms_ref * 1e3:.3f} mm; "
           f"plant deadline misses {p['deadline_misses']}, controller stale periods {c['stale_periods']}")
-    # No watchdog trip and no fail-safe, except where a node's report shows its host held it up:
+    # No watchdog trip and no fail-safe, except where a node's report shows a stall:
     # injected frames never cost a node its accepted frames.
-    assert excused_trips(p, c) == p["watchdog_trips"], (p["watchdog_trips"], p["host_stalls_s"], c["host_stalls_s"])
+    stalls = (p["host_stalls_s"], p["own_stalls_s"], c["host_stalls_s"], c["own_stalls_s"])
+    assert excused_trips(p, c) == p["watchdog_trips"], (p["watchdog_trips"], stalls)
     failsafe_at = [t for t, s in c["state_changes"] if s == "FailSafe"]
     assert len(failsafe_at) == c["stale_sensor_events"]
-    assert excused_failsafes(p, c) == failsafe_at, (failsafe_at, p["host_stalls_s"], c["host_stalls_s"])
+    assert excused_failsafes(p, c) == failsafe_at, (failsafe_at, stalls)
     assert [t for t, s in p["state_changes"] if s == "FailSafe"] == [trip["t"] for trip in p["watchdog_trips"]]
     for rep in (p, c):
         assert rep["exit_status"] == 0

@@ -2,7 +2,7 @@
 
 Nothing the nodes sent is missing from the CAN log, the recording and the records are written,
 memory does not grow between the first and the last seconds, and no watchdog trip or fail-safe
-happens that a host stall does not explain.
+happens that a stall does not explain.
 """
 
 from __future__ import annotations
@@ -30,6 +30,6 @@ def test_a_60_s_soak(tmp_path):
         # from 30 s to 55 s the plant's record grows by 1.8 MB (11 floats a step), the controller's by
         # 1.1 MB; telemetry's buffers are bounded. More would be a leak.
         assert rss["near_end"] - rss["at_1_min"] < 5.0, (kind, rss)
-    assert r["watchdog_trips_outside_host_stalls"] == []
-    assert r["controller_failsafes_outside_host_stalls"] == []
+    assert r["watchdog_trips_outside_stalls"] == []
+    assert r["controller_failsafes_outside_stalls"] == []
     assert r["rejected"] == {"plant": 0, "controller": 0}

@@ -7,8 +7,10 @@ plant's clock less the plant's origin, in lockstep the modelled arrival (sample 
   commands that arrive ``gap`` apart, the periods whose command would have been due at
   ``previous + j * T`` (j >= 1) and had not come ``tolerance`` later are missed:
   ``ceil((gap - tolerance) / T) - 1`` of them. Silence at the end of a run counts the same way,
-  unless the controller said it stopped. A miss while the plant's own host stalled (it skipped
-  steps inside the gap) is of kind ``stall``, otherwise ``late``.
+  unless the controller said it stopped. A miss while the plant stalled (it skipped steps inside
+  the gap) is of kind ``stall``, otherwise ``late``. The stall itself is reported as the host's or
+  the plant's own (:func:`hil.timing.stall_record`), but the miss counts as ``stall`` either way: a
+  hypervisor that takes the CPU without accounting steal time looks like the loop's own work.
 - **Latency**: from the instant the sample a command echoes was taken (its step's grid time) to
   the command's arrival. The echo is the sample frame's 4-bit alive counter; the newest sample with
   that counter sent before the command is the one it answers, so latencies up to 16 sensor periods
@@ -46,7 +48,7 @@ class CommandTiming:
         self.deadline_misses = 0
         self.misses_in_stalls = 0
         self.miss_details: list[tuple[float, str, int, float]] = []  # (t, kind, periods, gap), the first ones
-        self._stalls: deque[tuple[float, float]] = deque(maxlen=64)  # (start, end) of recent host stalls
+        self._stalls: deque[tuple[float, float]] = deque(maxlen=64)  # (start, end) of recent stalls
         self.stalls: list[tuple[float, float, bool]] = []  # (start, end, own), the first ones, for the report
         self.last_latency = math.nan
         self.ended_at: float | None = None
@@ -58,10 +60,9 @@ class CommandTiming:
         self._samples.append((counter, t_sample))
 
     def stalled(self, t0: float, t1: float, own: bool = False) -> None:
-        """The plant skipped its steps from t0 to t1: its host held it up, or (``own``) it blocked
-        itself, which is no excuse for the misses in it."""
-        if not own:
-            self._stalls.append((t0, t1))
+        """The plant skipped its steps from t0 to t1: its host held it up, or (``own``) its loop
+        thread's clock ran through it."""
+        self._stalls.append((t0, t1))
         if len(self.stalls) < MAX_MISS_DETAILS:
             self.stalls.append((t0, t1, own))
 

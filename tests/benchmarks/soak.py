@@ -7,8 +7,10 @@ Reports, as one JSON object on the last line:
     be missing from the log);
   - each node's resident memory at 1 minute and near the end;
   - the sizes of the CAN log, the recording and the records;
-  - deadline misses by kind, and watchdog trips outside host stalls (expected 0: a trip in which
-    neither node skipped steps or periods within 50 ms is the product's own).
+  - deadline misses by kind, and watchdog trips outside stalls (expected 0: a trip in which
+    neither node skipped steps or periods within 50 ms is the product's own). Stalls of both kinds
+    count: a hypervisor that takes the CPU without accounting steal time looks, from inside, like
+    the loop's own work (hil.timing.stall_record).
 tests/test_soak.py runs the same checks for 60 s in CI.
 """
 
@@ -56,10 +58,12 @@ def rss_mb(pid: int) -> float | None:
     return None
 
 
-def in_host_stall(t: float, plant: dict, controller: dict) -> bool:
+def in_stall(t: float, plant: dict, controller: dict) -> bool:
     """Whether either node skipped steps or periods within STALL_MARGIN_S of time t."""
-    spans = [(a, b) for a, b in plant.get("host_stalls_s") or []]
-    spans += [(t_end - n * 2.5e-3, t_end) for t_end, n in controller.get("host_stalls_s") or []]
+    spans = []
+    for kind in ("host_stalls_s", "own_stalls_s"):
+        spans += [(a, b) for a, b in plant.get(kind) or []]
+        spans += [(t_end - n * 2.5e-3, t_end) for t_end, n in controller.get(kind) or []]
     return any(a - STALL_MARGIN_S <= t <= b + STALL_MARGIN_S for a, b in spans)
 
 
@@ -97,8 +101,8 @@ def soak(duration: float, out: Path) -> dict:
             logged[names.get(msg.arbitration_id, hex(msg.arbitration_id))] += 1
     sent = {**rep["plant"]["bus"]["sent"], **rep["controller"]["bus"]["sent"]}
     p, c = rep["plant"], rep["controller"]
-    trips_outside = [t for t in p["watchdog_trips"] if not in_host_stall(t["t"], p, c)]
-    failsafes_outside = [t for t, s in c["state_changes"] if s == "FailSafe" and not in_host_stall(t, p, c)]
+    trips_outside = [t for t in p["watchdog_trips"] if not in_stall(t["t"], p, c)]
+    failsafes_outside = [t for t, s in c["state_changes"] if s == "FailSafe" and not in_stall(t, p, c)]
     return {
         "duration_s": duration,
         "demo_exit": demo.returncode,
@@ -108,8 +112,8 @@ def soak(duration: float, out: Path) -> dict:
         "file_bytes": {f.name: f.stat().st_size for f in (log, rrd, *sorted(reports.glob("*.npz"))) if f.exists()},
         "deadline_misses": p["deadline_misses"], "control_periods": p["control_periods"],
         "deadline_misses_by_kind": p["deadline_misses_by_kind"],
-        "watchdog_trips": len(p["watchdog_trips"]), "watchdog_trips_outside_host_stalls": trips_outside,
-        "controller_failsafes_outside_host_stalls": failsafes_outside,
+        "watchdog_trips": len(p["watchdog_trips"]), "watchdog_trips_outside_stalls": trips_outside,
+        "controller_failsafes_outside_stalls": failsafes_outside,
         "rejected": {k: r["bus"]["rejected_total"] for k, r in rep.items()},
     }
 

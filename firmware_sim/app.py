@@ -4,7 +4,7 @@ Like a controller in ros2_control, it is called in a read -> update -> write cyc
 (the CAN node in :mod:`hil.nodes.controller`, or a test): the shell hands it decoded sensor samples
 (:meth:`FirmwareApp.on_sensors`), calls :meth:`FirmwareApp.update` once per control period and puts
 the returned command on the bus. The shell owns the clock and the bus; this class owns everything a
-controller decides.
+controller decides. The control law is the one ``params.law`` names (:mod:`firmware_sim.laws`).
 
 Node states follow the DBC's NodeState value table: Booting until the first valid sensor sample,
 Running, FailSafe while sensor samples are stale (none for ``stale_after_periods`` control periods),
@@ -20,7 +20,8 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from . import plausibility
-from .control_law import ControllerParams, Diagnostics, Reference, Sensors, initial_state, step
+from .control_law import ControllerParams, Diagnostics, Reference, Sensors
+from .laws import get_law
 
 BOOTING, RUNNING, FAULT, FAILSAFE, STOPPED = "Booting", "Running", "Fault", "FailSafe", "Stopped"
 
@@ -45,8 +46,9 @@ class Command(NamedTuple):
 class FirmwareApp:
     def __init__(self, config: FirmwareConfig) -> None:
         self.config = config
+        self.law = get_law(config.params.law)
         self.state = BOOTING
-        self.control_state = initial_state(config.params)
+        self.control_state = self.law.initial_state(config.params)
         self.stale_sensor_fault = False
         self.stale_events = 0  # transitions into fail-safe
         self.plausibility = plausibility.INITIAL
@@ -90,7 +92,7 @@ class FirmwareApp:
             if self.state != RUNNING:
                 self.state = RUNNING
                 self.stale_sensor_fault = False
-            u, self.control_state, diag = step(cfg.params, self.control_state, y, Reference(*ref))
+            u, self.control_state, diag = self.law.step(cfg.params, self.control_state, y, Reference(*ref))
             return Command(u, self._counter, ref, y, diag)
         self._periods_without_sample += 1
         if self.state == RUNNING and self._periods_without_sample >= cfg.stale_after_periods:
@@ -100,6 +102,6 @@ class FirmwareApp:
         if self.state == RUNNING:
             # A single late sample: hold the last one for this period (zero-order hold).
             y = self._sample
-            u, self.control_state, diag = step(cfg.params, self.control_state, y, Reference(*ref))
+            u, self.control_state, diag = self.law.step(cfg.params, self.control_state, y, Reference(*ref))
             return Command(u, self._counter, ref, y, diag)
         return Command(cfg.failsafe_voltage_v, self._counter, ref, None, None)

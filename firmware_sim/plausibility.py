@@ -32,6 +32,7 @@ class PlausibilityParams:
     velocity_tolerance_m_s: float = 5e-3
     trip_after: int = 3
     recover_after: int = 100  # 0.25 s at 400 Hz
+    max_gap_s: float = 7.5e-3  # three control periods
     enabled: bool = True
 
 
@@ -68,6 +69,8 @@ def check(params: PlausibilityParams, state: PlausibilityState, t: float, x: flo
         dt = t - last.t
         if dt <= 0.0:  # the same sample again, or time ran back: nothing to compare
             return state
+        if dt > params.max_gap_s:  # the window starts again after the gap; the verdict so far stands
+            return state._replace(samples=(Sample(t, x, v, a, 0.0, 0.0),))
         new = Sample(t, x, v, a, last.int_v + 0.5 * (v + last.v) * dt, last.int_a + 0.5 * (a + last.a) * dt)
     else:
         new = Sample(t, x, v, a, 0.0, 0.0)

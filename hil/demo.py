@@ -54,7 +54,7 @@ class DemoOptions:
     bus: BusConfig
     allow_network: bool = False
     lockstep: bool = False
-    compensation: bool = True
+    law: str | None = None  # None: the scenario's
     busy_poll: bool = True  # the nodes spin briefly on the bus while waiting for a reply
     realtime_priority: bool = False
     pin: bool = False  # each node's loop on a CPU of its own (the first two this process may use)
@@ -132,8 +132,8 @@ def _node_command(kind: str, opts: DemoOptions, run_dir: Path, duration_s: float
         cmd.append("--realtime-priority")
     if opts.pin:
         cmd += ["--cpu", str(pin_cpus()[NODES.index(kind)])]
-    if kind == "controller" and not opts.compensation:
-        cmd.append("--no-compensation")
+    if kind == "controller" and opts.law is not None:
+        cmd += ["--law", opts.law]
     cmd += opts.extra_plant_args if kind == "plant" else opts.extra_controller_args
     return cmd
 

@@ -19,12 +19,14 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from firmware_sim.control_law import ControllerParams
+from firmware_sim.control_law import ControllerParams, PidGains
+from firmware_sim.laws import LAW_NAMES
 from firmware_sim.model import NominalModel
 from firmware_sim.reference import ConstantTrajectory, SineTrajectory
 
 from .errors import ScenarioError
 from .plant.params import PlantParams
+from .plant.sensors import SensorChannel, SensorModel
 from .plant.supply import ConstantSupply, SinusoidalSupply
 
 Positive = Annotated[float, Field(gt=0)]
@@ -72,13 +74,46 @@ class SupplySection(_Section):
         return self
 
 
+_PID = PidGains()
+LawName = Literal[LAW_NAMES]  # type: ignore[valid-type]
+
+
+class PidSection(_Section):
+    """The ``pid`` law's gains; the defaults are the tuning for the nominal plant (README)."""
+
+    kp_v_m: NonNegative = _PID.kp_v_m
+    ki_v_m_s: NonNegative = _PID.ki_v_m_s
+    kd_v_s_m: NonNegative = _PID.kd_v_s_m
+    kv_v_s_m: NonNegative = _PID.kv_v_s_m
+    ka_v_s2_m: NonNegative = _PID.ka_v_s2_m
+    integral_limit_v: NonNegative = _PID.integral_limit_v
+
+
+class NominalSection(_Section):
+    """The firmware's catalogue values, where they differ from the plant's (default: the same)."""
+
+    fluid_density_kg_m3: Positive | None = None
+    discharge_coefficient: Annotated[float, Field(gt=0, le=1)] | None = None
+    orifice_area_gradient_m: Positive | None = None
+    piston_area_m2: Positive | None = None
+    leakage_coefficient_m3_s_pa: NonNegative | None = None
+    bulk_modulus_pa: Positive | None = None
+    total_volume_m3: Positive | None = None
+    total_mass_kg: Positive | None = None
+    viscous_damping_n_s_m: NonNegative | None = None
+    load_stiffness_n_m: NonNegative | None = None
+    valve_gain_m_v: Positive | None = None
+
+
 class ControllerSection(_Section):
     lambda_rad_s: Positive
     kappa: Positive
     phi: Positive
     fuzzy_centres_v: Annotated[list[float], Field(min_length=2)]
     u_limit_v: Positive
-    compensation: bool
+    law: LawName = "fuzzy"
+    pid: PidSection = PidSection()
+    nominal: NominalSection = NominalSection()
     # The firmware's nominal supply pressure; None means the plant's nominal supply pressure.
     nominal_supply_pressure_pa: Positive | None = None
 
@@ -114,6 +149,24 @@ class RunSection(_Section):
         return self
 
 
+class ChannelSection(_Section):
+    """One sensor signal: reading = quantise(lag(true) + bias + noise), in the signal's unit."""
+
+    noise_sd: NonNegative = 0.0  # Gaussian, seeded
+    bias: float = 0.0
+    resolution: NonNegative = 0.0  # quantisation step; 0 = continuous
+    lag_s: NonNegative = 0.0  # first-order lag time constant; 0 = none
+
+
+class SensorsSection(_Section):
+    """The plant's sensor model, per signal; the default is ideal (the paper's)."""
+
+    seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
+    x: ChannelSection = ChannelSection()
+    x_dot: ChannelSection = ChannelSection()
+    x_ddot: ChannelSection = ChannelSection()
+
+
 class InitialSection(_Section):
     x_m: float = 0.0
     x_dot_m_s: float = 0.0
@@ -128,6 +181,7 @@ class ScenarioFile(_Section):
     trajectory: TrajectorySection
     run: RunSection
     initial: InitialSection = InitialSection()
+    sensors: SensorsSection = SensorsSection()
 
     @model_validator(mode="after")
     def _initial_pressure_possible(self) -> ScenarioFile:
@@ -160,12 +214,17 @@ class Scenario:
             return ConstantTrajectory(t.position_m)
         return SineTrajectory(t.amplitude_m, t.angular_frequency_rad_s, t.phase_rad, t.offset_m)
 
-    def controller_params(self, compensation: bool | None = None) -> ControllerParams:
-        """What the firmware knows: the nominal model (catalogue values, nominal P_s), never the dead-zone."""
+    def controller_params(self, law: str | None = None) -> ControllerParams:
+        """What the firmware knows: the nominal model (catalogue values, nominal P_s), never the
+        dead-zone, except for the ``inverse`` law, the upper bound that is given it. ``law``
+        overrides the scenario's."""
         c = self.spec.controller
+        law = c.law if law is None else law
+        if law not in LAW_NAMES:
+            raise ScenarioError(f"unknown law {law!r}: choose one of {', '.join(LAW_NAMES)}")
         plant = self.spec.plant.model_dump()
-        plant.pop("dead_zone_left_v")
-        plant.pop("dead_zone_right_v")
+        dead_zone = (plant.pop("dead_zone_left_v"), plant.pop("dead_zone_right_v"))
+        plant.update({k: v for k, v in c.nominal.model_dump().items() if v is not None})
         ps = c.nominal_supply_pressure_pa or self.spec.supply.pressure_pa
         return ControllerParams(
             model=NominalModel.from_physical(supply_pressure_pa=ps, **plant),
@@ -175,8 +234,17 @@ class Scenario:
             centres_v=tuple(c.fuzzy_centres_v),
             sample_period_s=1.0 / self.spec.run.control_rate_hz,
             u_limit_v=c.u_limit_v,
-            compensation=c.compensation if compensation is None else compensation,
+            law=law,
+            dead_zone_v=dead_zone if law == "inverse" else None,
+            pid=PidGains(**c.pid.model_dump()),
         )
+
+    def sensor_model(self) -> SensorModel | None:
+        """The plant's sensors, or None when they are ideal."""
+        s = self.spec.sensors
+        channels = tuple(SensorChannel(**getattr(s, k).model_dump()) for k in ("x", "x_dot", "x_ddot"))
+        model = SensorModel(channels, s.seed)
+        return None if model.ideal else model
 
     @property
     def plant_dt(self) -> float:

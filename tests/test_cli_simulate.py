@@ -14,10 +14,10 @@ def hil(*args, cwd=None):
 
 
 def test_simulate_exports_plots_and_table(tmp_path):
-    r = hil("simulate", "--scenario", "paper-constant", "--duration", "20", "--baseline",
+    r = hil("simulate", "--scenario", "paper-constant", "--duration", "20", "--law", "fuzzy", "--law", "nocomp",
             "--export", str(tmp_path / "run.csv"), "--plots", str(tmp_path / "plots"))
     assert r.returncode == 0, r.stderr
-    assert "RMS 2nd [mm]" in r.stdout and "paper-constant (no compensation)" in r.stdout
+    assert "RMS 2nd [mm]" in r.stdout and "paper-constant (nocomp)" in r.stdout
     with open(tmp_path / "run.paper-constant.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 8000
@@ -34,7 +34,7 @@ def test_simulate_exports_plots_and_table(tmp_path):
 
 
 def test_single_run_export_uses_the_given_path(tmp_path):
-    r = hil("simulate", "--duration", "1", "--no-compensation", "--export", str(tmp_path / "a.csv"))
+    r = hil("simulate", "--duration", "1", "--law", "nocomp", "--export", str(tmp_path / "a.csv"))
     assert r.returncode == 0, r.stderr
     with open(tmp_path / "a.csv") as f:
         rows = list(csv.DictReader(f))

@@ -21,7 +21,7 @@ def runs():
         period = s.trajectory().period_s
         out[name] = compute_metrics(run_in_process(s), period)
     s = load_scenario("paper-constant")
-    out["baseline"] = compute_metrics(run_in_process(s, compensation=False), s.trajectory().period_s)
+    out["baseline"] = compute_metrics(run_in_process(s, law="nocomp"), s.trajectory().period_s)
     return out
 
 

@@ -5,7 +5,15 @@ import math
 
 import pytest
 
-from firmware_sim.control_law import ControllerParams, ControllerState, Reference, Sensors, initial_state, step
+from firmware_sim.control_law import (
+    ControllerParams,
+    ControllerState,
+    Reference,
+    Sensors,
+    initial_state,
+    step,
+    step_nocomp,
+)
 from firmware_sim.fuzzy import PAPER_CENTRES_V, active_rules, estimate, memberships
 from firmware_sim.model import NominalModel
 from firmware_sim.reference import ConstantTrajectory, SineTrajectory
@@ -115,10 +123,10 @@ def test_saturation():
 
 
 def test_no_compensation_baseline():
-    p = params(compensation=False)
+    p = params(law="nocomp")
     s0 = ControllerState((0.5,) * 7)
     y, ref = steady_inputs(+1)
-    u, s1, diag = step(p, s0, y, ref)
+    u, s1, diag = step_nocomp(p, s0, y, ref)
     assert diag.d_hat == 0.0 and s1 == s0
     assert u == pytest.approx(diag.u_hat - diag.e)
 

@@ -14,7 +14,9 @@ def test_shipped_scenarios_load():
     assert var.supply_profile()(0.5) != 7e6
     # The firmware knows the nominal P_s even when the true one varies, and never the dead-zone.
     assert var.controller_params().model.supply_pressure_pa == 7e6
-    assert "dead_zone" not in repr(var.controller_params())
+    assert var.controller_params().dead_zone_v is None and "-1.1" not in repr(var.controller_params())
+    # ... except the inverse law, the upper bound that is given the true dead-zone
+    assert var.controller_params("inverse").dead_zone_v == (-1.1, 0.9)
     assert const.steps_per_control == 2
 
 
@@ -52,8 +54,8 @@ def test_unknown_section(tmp_path):
 def test_wrong_type(tmp_path):
     p = write(tmp_path, 'base = "paper-constant"\n[plant]\ntotal_mass_kg = "heavy"\n')
     reject(p, "plant.total_mass_kg", "heavy")
-    p = write(tmp_path, 'base = "paper-constant"\n[controller]\ncompensation = 1\n', "b.toml")
-    reject(p, "controller.compensation")
+    p = write(tmp_path, 'base = "paper-constant"\n[controller]\nlaw = "bangbang"\n', "b.toml")
+    reject(p, "controller.law")
 
 
 def test_missing_value(tmp_path):

@@ -13,9 +13,9 @@ import sys
 
 from .. import __version__
 from ..errors import HilError
-from . import controller, demo, faults, plant, report, simulate
+from . import controller, demo, faults, plant, report, simulate, sweep
 
-SUBCOMMANDS = [simulate, demo, plant, controller, report, faults]
+SUBCOMMANDS = [simulate, sweep, demo, plant, controller, report, faults]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -20,6 +20,16 @@ def add_scenario_argument(parser: argparse.ArgumentParser, multiple: bool = Fals
                         help="simulated seconds (default: the scenario's run.duration_s)")
 
 
+def add_law_argument(parser: argparse.ArgumentParser, multiple: bool = False) -> None:
+    from firmware_sim.laws import LAW_NAMES
+
+    parser.add_argument("--law", choices=LAW_NAMES, action="append" if multiple else "store",
+                        help="the control law (default: the scenario's [controller] law, fuzzy in the shipped "
+                             "ones): fuzzy = the paper's, nocomp = no dead-zone compensation, inverse = the exact "
+                             "dead-zone inverse (knows the true dead-zone: an upper bound), pid = PID with "
+                             "velocity feedforward" + ("; repeat to run several side by side" if multiple else ""))
+
+
 def numbered_path(path: Path, label: str, several: bool) -> Path:
     """``run.csv`` for a single run; ``run.<label>.csv`` when one option serves several runs."""
     if not several:

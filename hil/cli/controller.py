@@ -10,7 +10,7 @@ from ..nodes.runner import add_node_arguments, common_config, run_node
 from ..nodes.timing_models import TRIGGERS
 from ..scenario import load_scenario
 from ..telemetry import add_telemetry_arguments
-from .common import add_scenario_argument, at_least_one, milliseconds
+from .common import add_law_argument, add_scenario_argument, at_least_one, milliseconds
 
 
 def add_trigger_arguments(p) -> None:
@@ -37,7 +37,7 @@ def add_subparser(subparsers) -> None:
     add_bus_arguments(p)
     add_node_arguments(p)
     add_trigger_arguments(p)
-    p.add_argument("--no-compensation", action="store_true", help="run without the fuzzy dead-zone compensation")
+    add_law_argument(p)
     p.add_argument("--stale-after", type=at_least_one, default=4, metavar="N",
                    help="go to the fail-safe output after N control periods without a valid sensor frame (default 4)")
     p.add_argument("--export", type=Path, metavar="CTRL.csv",
@@ -53,6 +53,6 @@ def controller_timing_config(args) -> dict:
 
 def run(args) -> int:
     cfg = ControllerNodeConfig(**common_config(args, load_scenario(args.scenario)), **controller_timing_config(args),
-                               compensation=False if args.no_compensation else None,
+                               law=args.law,
                                stale_after_periods=args.stale_after)
     return run_node("controller", args, lambda port, tel: ControllerNode(cfg, port, tel))

@@ -11,7 +11,7 @@ from ..errors import HilError, NodeFailure
 from ..metrics import compute_metrics, format_table
 from ..scenario import load_scenario
 from ..telemetry import TelemetrySession, add_telemetry_arguments, check_ab_mode
-from .common import add_scenario_argument
+from .common import add_law_argument, add_scenario_argument
 from .controller import add_trigger_arguments
 from .plant import add_timing_arguments, plant_timing_config
 
@@ -28,7 +28,7 @@ def add_subparser(subparsers) -> None:
                         "on: deterministic, as fast as the bus allows")
     add_trigger_arguments(p)
     add_timing_arguments(p)
-    p.add_argument("--no-compensation", action="store_true", help="run the firmware without the fuzzy compensation")
+    add_law_argument(p)
     p.add_argument("--export", type=Path, metavar="RUN.csv", help="write the same CSV columns as hil simulate")
     p.add_argument("--can-log", type=Path, metavar="PATH",
                    help="record every frame on the bus; format from the extension (.blf, .asc, .log, .csv)")
@@ -239,7 +239,7 @@ def run(args) -> int:
     with TelemetrySession.for_parent(args.rerun, ab_period_s=args.rerun_ab) as session:
         opts = DemoOptions(scenario=scenario, scenario_ref=args.scenario, duration_s=duration, bus=bus,
                            allow_network=args.allow_network, lockstep=args.lockstep,
-                           compensation=not args.no_compensation, realtime_priority=args.realtime_priority,
+                           law=args.law, realtime_priority=args.realtime_priority,
                            pin=args.pin,
                            can_log=args.can_log, telemetry_args=session.child_args(),
                            run_dir=args.report_dir, extra_plant_args=plant_args,

@@ -8,10 +8,10 @@ from pathlib import Path
 from ..errors import HilError
 from ..metrics import compute_metrics, format_table
 from ..scenario import load_scenario
-from ..simulate import run_in_process
+from ..simulate import run_in_process, run_label
 from ..telemetry import add_telemetry_arguments, telemetry_from_args
 from ..telemetry.blueprint import CONTROLLER, CONTROLLER_MAIN, PLANT, PLANT_PHYSICS
-from .common import Progress, add_scenario_argument, numbered_path
+from .common import Progress, add_law_argument, add_scenario_argument, numbered_path
 
 
 def add_subparser(subparsers) -> None:
@@ -20,10 +20,7 @@ def add_subparser(subparsers) -> None:
         description="Run plant and controller firmware in one process, in lockstep, as fast as the CPU "
                     "allows, and print the tracking metrics.")
     add_scenario_argument(p, multiple=True)
-    p.add_argument("--no-compensation", action="store_true",
-                   help="run without the fuzzy dead-zone compensation (d_hat = 0)")
-    p.add_argument("--baseline", action="store_true",
-                   help="also run each scenario without compensation, side by side")
+    add_law_argument(p, multiple=True)
     p.add_argument("--export", type=Path, metavar="RUN.csv",
                    help="write one row per control step (t, x, x_d, u, d_hat, d, ...)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write the paper's four panels as PNG")
@@ -47,22 +44,22 @@ def _telemetry_hook(tel):
 
 def run(args: argparse.Namespace) -> int:
     scenarios = [load_scenario(ref) for ref in (args.scenario or ["paper-constant"])]
-    modes = [not args.no_compensation] + ([False] if args.baseline and not args.no_compensation else [])
-    runs = len(scenarios) * len(modes)
+    laws = list(dict.fromkeys(args.law)) if args.law else [None]  # None: the scenario's own law
+    runs = len(scenarios) * len(laws)
     # Telemetry only where asked for: one run, one recording (several would overwrite each other).
     tel = None
     if args.rerun and any(spec != "off" for spec in args.rerun):
         if runs > 1:
-            raise HilError("--rerun records one run: give a single --scenario and no --baseline")
+            raise HilError("--rerun records one run: give a single --scenario and a single --law")
         tel = telemetry_from_args("simulate", args)
     results = []
     for scenario in scenarios:
         records = []
-        for compensation in modes:
-            label = scenario.name + ("" if compensation else " (no compensation)")
+        for law in laws:
+            label = run_label(scenario, law or scenario.spec.controller.law)
             progress = Progress(label, args.duration or scenario.spec.run.duration_s)
             try:
-                record = run_in_process(scenario, args.duration, compensation=compensation, progress=progress,
+                record = run_in_process(scenario, args.duration, law=law, progress=progress,
                                         on_step=_telemetry_hook(tel) if tel is not None else None)
                 if tel is not None and getattr(tel, "session", None) is not None:
                     tel.session.hold()  # `--rerun serve`: the web viewer stays up until Ctrl-C

@@ -61,7 +61,7 @@ class ControllerNodeConfig:
     trigger_timeout_s: float = 0.5e-3
     start_at: float | None = None  # timer: clock time of its first tick; None: shortly after the loop starts
     max_sample_age_s: float | None = None  # None: one sensor cycle (DBC) plus SAMPLE_MARGIN_S
-    compensation: bool | None = None  # None: as the scenario says
+    law: str | None = None  # None: as the scenario says
     stale_after_periods: int = 4
     failsafe_voltage_v: float = 0.0
     reply_timeout_s: float = 2.0  # lockstep: sensor frames silent this long means the plant is gone
@@ -81,7 +81,7 @@ class ControllerNode(TimingModels, NodeBase):
         if cfg.trigger not in TRIGGERS:
             raise ValueError(f"trigger must be one of {TRIGGERS}, got {cfg.trigger!r}")
         self.app = FirmwareApp(FirmwareConfig(
-            params=s.controller_params(cfg.compensation), trajectory=s.trajectory(),
+            params=s.controller_params(cfg.law), trajectory=s.trajectory(),
             stale_after_periods=cfg.stale_after_periods, failsafe_voltage_v=cfg.failsafe_voltage_v))
         self.T = s.control_dt
         self.n_steps = int(round(cfg.duration_s / self.T))

@@ -41,6 +41,53 @@ def dead_zone_d(u: float, delta_l: float, delta_r: float) -> float:
     return u
 
 
+def rk4_step(area: float, damping: float, stiffness: float, leak: float, inv_m: float, comp: float,
+             g: float, s: float, x: float, v: float, pl: float, ps0: float, psm: float, ps1: float,
+             dt: float) -> tuple[float, float, float]:
+    """One RK4 step of length dt of (x, x', P_L), the valve at flow gain g and opening sign s, the
+    supply pressure ps0, psm, ps1 at the step's start, middle and end. Plain floats: the scalar
+    plant calls it, and the batch simulator compiles the same source (hil.batch)."""
+    h = 0.5 * dt
+    # k1
+    d = ps0 - s * pl
+    q = g * math.sqrt(d) if d > 0.0 else 0.0
+    k1v = (area * pl - damping * v - stiffness * x) * inv_m
+    k1p = comp * (q - area * v - leak * pl)
+    # k2
+    x2 = x + h * v
+    v2 = v + h * k1v
+    p2 = pl + h * k1p
+    d = psm - s * p2
+    q = g * math.sqrt(d) if d > 0.0 else 0.0
+    k2v = (area * p2 - damping * v2 - stiffness * x2) * inv_m
+    k2p = comp * (q - area * v2 - leak * p2)
+    # k3
+    x3 = x + h * v2
+    v3 = v + h * k2v
+    p3 = pl + h * k2p
+    d = psm - s * p3
+    q = g * math.sqrt(d) if d > 0.0 else 0.0
+    k3v = (area * p3 - damping * v3 - stiffness * x3) * inv_m
+    k3p = comp * (q - area * v3 - leak * p3)
+    # k4
+    x4 = x + dt * v3
+    v4 = v + dt * k3v
+    p4 = pl + dt * k3p
+    d = ps1 - s * p4
+    q = g * math.sqrt(d) if d > 0.0 else 0.0
+    k4v = (area * p4 - damping * v4 - stiffness * x4) * inv_m
+    k4p = comp * (q - area * v4 - leak * p4)
+    return (x + dt * (v + 2.0 * v2 + 2.0 * v3 + v4) / 6.0,
+            v + dt * (k1v + 2.0 * k2v + 2.0 * k3v + k4v) / 6.0,
+            pl + dt * (k1p + 2.0 * k2p + 2.0 * k3p + k4p) / 6.0)
+
+
+def valve_flow(flow_gain: float, delta_l: float, delta_r: float, u: float) -> tuple[float, float]:
+    """Flow gain times the valve opening, and the opening's sign, at voltage u."""
+    opening = u - dead_zone_d(u, delta_l, delta_r)  # x_sp / k_v
+    return flow_gain * opening, (1.0 if opening > 0.0 else (-1.0 if opening < 0.0 else 0.0))
+
+
 class Plant:
     """The plant emulator's physics. ``advance(u, n)`` integrates n steps of ``dt`` with u held."""
 
@@ -85,63 +132,30 @@ class Plant:
         return self.x, self.x_dot, self.acceleration()
 
     def _flow(self, u: float) -> tuple[float, float]:
-        """Flow gain times the valve opening, and the opening's sign, at voltage u."""
-        opening = u - self.dead_zone(u)  # x_sp / k_v
-        return self._flow_gain * opening, (1.0 if opening > 0.0 else (-1.0 if opening < 0.0 else 0.0))
+        p = self.params
+        return valve_flow(self._flow_gain, p.dead_zone_left_v, p.dead_zone_right_v, u)
 
     def _rk4(self, g: float, s: float, x: float, v: float, pl: float, t: float, dt: float):
         """One RK4 step of length dt from time t with the valve at (g, s) (see :meth:`_flow`)."""
-        area, damping, stiffness, leak = self._area, self._damping, self._stiffness, self._leak
-        inv_m, comp = self._inv_mass, self._compliance
-        sqrt = math.sqrt
         supply = self.supply
-        h = 0.5 * dt
-        ps0 = supply(t)
-        psm = supply(t + h)
-        ps1 = supply(t + dt)
-        # k1
-        d = ps0 - s * pl
-        q = g * sqrt(d) if d > 0.0 else 0.0
-        k1v = (area * pl - damping * v - stiffness * x) * inv_m
-        k1p = comp * (q - area * v - leak * pl)
-        # k2
-        x2 = x + h * v
-        v2 = v + h * k1v
-        p2 = pl + h * k1p
-        d = psm - s * p2
-        q = g * sqrt(d) if d > 0.0 else 0.0
-        k2v = (area * p2 - damping * v2 - stiffness * x2) * inv_m
-        k2p = comp * (q - area * v2 - leak * p2)
-        # k3
-        x3 = x + h * v2
-        v3 = v + h * k2v
-        p3 = pl + h * k2p
-        d = psm - s * p3
-        q = g * sqrt(d) if d > 0.0 else 0.0
-        k3v = (area * p3 - damping * v3 - stiffness * x3) * inv_m
-        k3p = comp * (q - area * v3 - leak * p3)
-        # k4
-        x4 = x + dt * v3
-        v4 = v + dt * k3v
-        p4 = pl + dt * k3p
-        d = ps1 - s * p4
-        q = g * sqrt(d) if d > 0.0 else 0.0
-        k4v = (area * p4 - damping * v4 - stiffness * x4) * inv_m
-        k4p = comp * (q - area * v4 - leak * p4)
-        return (x + dt * (v + 2.0 * v2 + 2.0 * v3 + v4) / 6.0,
-                v + dt * (k1v + 2.0 * k2v + 2.0 * k3v + k4v) / 6.0,
-                pl + dt * (k1p + 2.0 * k2p + 2.0 * k3p + k4p) / 6.0)
+        return rk4_step(self._area, self._damping, self._stiffness, self._leak, self._inv_mass, self._compliance,
+                        g, s, x, v, pl, supply(t), supply(t + 0.5 * dt), supply(t + dt), dt)
 
     def advance(self, u: float, n: int = 1) -> None:
         """Integrate n RK4 steps of dt with the valve voltage u held constant (zero-order hold)."""
         self.u = u
         self.d_applied = self.dead_zone(u)
         g, s = self._flow(u)
-        rk4 = self._rk4
         dt, t0, k = self.dt, self.t0, self.steps
         x, v, pl = self.x, self.x_dot, self.p_load
+        supply = self.supply
+        area, damping, stiffness, leak, inv_m, comp = (self._area, self._damping, self._stiffness, self._leak,
+                                                       self._inv_mass, self._compliance)
+        h = 0.5 * dt
         for j in range(k, k + n):
-            x, v, pl = rk4(g, s, x, v, pl, t0 + j * dt, dt)
+            t = t0 + j * dt
+            x, v, pl = rk4_step(area, damping, stiffness, leak, inv_m, comp, g, s, x, v, pl,
+                                supply(t), supply(t + h), supply(t + dt), dt)
         self.x, self.x_dot, self.p_load = x, v, pl
         self.steps = k + n
 

@@ -34,11 +34,11 @@ from .model import NominalModel
 class PidGains:
     """The ``pid`` law's gains (firmware_sim.laws): tuned once for the nominal plant (README)."""
 
-    kp_v_m: float = 400.0  # on the position error x_d - x
-    ki_v_m_s: float = 2000.0  # on its integral
-    kd_v_s_m: float = 8.0  # on the velocity error x_d' - x'
+    kp_v_m: float = 1200.0  # on the position error x_d - x: half the gain at which the loop starts to ring
+    ki_v_m_s: float = 16000.0  # on its integral: kp / Ti, Ti = 4 / (loop crossover, 0.0454 kp rad/s)
+    kd_v_s_m: float = 8.0  # on the velocity error x_d' - x': the calmest command at that kp and ki
     kv_v_s_m: float = 22.0  # velocity feedforward: 1 / (the valve's no-load velocity gain, 0.0454 m/s per V)
-    ka_v_s2_m: float = 0.0  # acceleration feedforward
+    ka_v_s2_m: float = 0.0  # acceleration feedforward (the paper's x_d'' is at most 5 mm/s^2)
     integral_limit_v: float = 2.0  # the integral term is held within +-this (anti-windup)
 
 

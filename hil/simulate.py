@@ -12,7 +12,7 @@ from firmware_sim.control_law import Reference, Sensors
 from firmware_sim.laws import get_law
 
 from .plant.model import Plant, PlantState
-from .record import RunRecord
+from .record import COLUMN_NAMES, RowLog, RunRecord
 from .scenario import Scenario
 
 # A progress callback gets (steps done, steps total); it is called every PROGRESS_EVERY steps.
@@ -45,7 +45,7 @@ def run_in_process(scenario: Scenario, duration_s: float | None = None, *, law: 
     state = control.initial_state(params)
     step = control.step
     supply = plant.supply
-    rows = []
+    rows = RowLog(COLUMN_NAMES)
     append = rows.append
     reading = reader.read(0, plant.sensors()) if reader is not None else None
     for k in range(n):
@@ -69,4 +69,4 @@ def run_in_process(scenario: Scenario, duration_s: float | None = None, *, law: 
             progress(k, n)
     if progress is not None:
         progress(n, n)
-    return RunRecord.from_rows(rows, label=run_label(scenario, params.law))
+    return RunRecord(rows.columns(), label=run_label(scenario, params.law))

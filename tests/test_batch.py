@@ -83,7 +83,7 @@ def test_the_noisy_case_sees_its_sensors():
     # the sensor model changes what the law sees, so the noisy run differs from the ideal one
     ideal = run_in_process(load_scenario("paper-constant"), duration_s=2.0)
     noisy = run_in_process(CASES[-1][1], duration_s=2.0)
-    assert 1e-7 < np.max(np.abs(noisy["u"] - ideal["u"]))
+    assert np.max(np.abs(noisy["u"] - ideal["u"])) > 1e-7
 
 
 @pytest.mark.parametrize("engine", ["numba", "numpy"])

@@ -25,17 +25,21 @@ def write(tmp_path, text, name="s.toml"):
 
 
 @pytest.mark.parametrize("text, message", [
-    ('laws = ["fuzzy"]\n[grid]\n"plant.total_mas_kg" = [1.0]\n', "grid.plant.total_mas_kg: plant.total_mas_kg is not a scenario key"),
+    ('laws = ["fuzzy"]\n[grid]\n"plant.total_mas_kg" = [1.0]\n',
+     "grid.plant.total_mas_kg: plant.total_mas_kg is not a scenario key"),
     ('[grid]\n"plant" = [1.0]\n', "grid.plant: names a table, not a value"),
     ('[grid]\n"plant.total_mass_kg" = []\n', "grid.plant.total_mass_kg: must be a non-empty list"),
     ('[grid]\n"plant.total_mass_kg" = [nan]\n', "grid.plant.total_mass_kg: must be a finite number"),
-    ('laws = ["fuzy"]\n[grid]\n"plant.total_mass_kg" = [1.0]\n', "laws: must be a list of fuzzy, nocomp, inverse, pid"),
+    ('laws = ["fuzy"]\n[grid]\n"plant.total_mass_kg" = [1.0]\n',
+     "laws: must be a list of fuzzy, nocomp, inverse, pid"),
     ('lawz = ["fuzzy"]\n', "unknown key(s) lawz"),
-    ('[random]\nruns = 10\n"plant.total_mass_kg" = { triangular = [1, 2] }\n', "random.plant.total_mass_kg: unknown or missing distribution"),
+    ('[random]\nruns = 10\n"plant.total_mass_kg" = { triangular = [1, 2] }\n',
+     "random.plant.total_mass_kg: unknown or missing distribution"),
     ('[random]\nruns = 10\n"plant.total_mass_kg" = { uniform = [3, 2] }\n', "uniform: low must be below high"),
     ('[random]\nruns = 10\n"plant.total_mass_kg" = { normal = [250, -1] }\n', "the sd must be positive"),
     ('[random]\nruns = 10\n"plant.total_mass_kg" = { percent = 120 }\n', "percent: must be between 0 and 100"),
-    ('[random]\nruns = 0\n"plant.total_mass_kg" = { percent = 20 }\n', "random.runs: must be a whole number of draws >= 1"),
+    ('[random]\nruns = 0\n"plant.total_mass_kg" = { percent = 20 }\n',
+     "random.runs: must be a whole number of draws >= 1"),
     ('[random]\nruns = 5\n"plant.total_mass_kg" = 3.0\n', "random.plant.total_mass_kg: give a distribution table"),
     ('base = "paper-constnt"\n[grid]\n"plant.total_mass_kg" = [1.0]\n', "base: unknown scenario 'paper-constnt'"),
     ('description = "x"\n', "nothing to sweep"),
@@ -70,7 +74,7 @@ def test_draws_depend_on_the_seed_alone():
     masses = [v["plant.total_mass_kg"] for v in a]
     assert 200.0 <= min(masses) < 202.0 and 298.0 < max(masses) <= 300.0  # +-20 % of 250 kg, uniform
     left = [v["plant.dead_zone_left_v"] for v in a]
-    assert -1.65 <= min(left) and max(left) <= -0.55
+    assert min(left) >= -1.65 and max(left) <= -0.55
     scenarios = run_scenarios(spec, a)
     # the firmware keeps the paper's nominal model while the plant varies
     assert {s.controller_params().model.mass_kg for s in scenarios} == {250.0}

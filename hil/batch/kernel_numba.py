@@ -19,7 +19,6 @@ from firmware_sim import fuzzy
 
 from ..plant import model
 from .layout import (
-    Col,
     DIVERGED_X_M,
     ESTIMATE_MIN_ABS_U_V,
     HIST_BINS,
@@ -37,6 +36,7 @@ from .layout import (
     M_SUM2_2,
     M_UMAX,
     M_UMIN,
+    Col,
 )
 
 _jit = numba.njit(cache=True)

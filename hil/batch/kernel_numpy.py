@@ -119,7 +119,8 @@ def run_group(table, centres, seeds, dt, substeps, n_control, control_dt, trace_
     sensors = None if ideal else _Sensors([table[:, c] for c in range(table.shape[1])], seeds)
 
     def supply(t):
-        return np.where(constant_supply, p[Col.sup_p0], p[Col.sup_p0] * (1.0 + p[Col.sup_amp] * np.sin(p[Col.sup_w] * t)))
+        varying = p[Col.sup_p0] * (1.0 + p[Col.sup_amp] * np.sin(p[Col.sup_w] * t))
+        return np.where(constant_supply, p[Col.sup_p0], varying)
 
     def accel(x, v, pl):
         return (area * pl - damping * v - stiffness * x) * inv_m

@@ -41,7 +41,8 @@ NCOLS = len(_NAMES)
 LAW_CODE = {name: i for i, name in enumerate(LAW_NAMES)}  # fuzzy 0, nocomp 1, inverse 2, pid 3
 
 # metrics accumulated per run
-M_SUM2_1, M_N_1, M_MAX_1, M_SUM2_2, M_N_2, M_MAX_2, M_UMIN, M_UMAX, M_NSAT, M_ROWS, M_DIVERGED, M_DIVERGED_AT = range(12)
+(M_SUM2_1, M_N_1, M_MAX_1, M_SUM2_2, M_N_2, M_MAX_2, M_UMIN, M_UMAX, M_NSAT, M_ROWS, M_DIVERGED,
+ M_DIVERGED_AT) = range(12)
 NMETRICS = 12
 # |d_hat - d| where |u| > 1.5 V in the second period, as a log histogram (median within 1 %)
 HIST_BINS = 1024

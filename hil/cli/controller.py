@@ -10,6 +10,7 @@ from ..nodes.runner import add_node_arguments, common_config, run_node
 from ..nodes.timing_models import TRIGGERS
 from ..scenario import load_scenario
 from ..telemetry import add_telemetry_arguments
+from . import add_parser
 from .common import add_law_argument, add_scenario_argument, at_least_one, milliseconds
 
 
@@ -28,8 +29,8 @@ def add_trigger_arguments(p) -> None:
 
 
 def add_subparser(subparsers) -> None:
-    p = subparsers.add_parser(
-        "controller", help="run the controller firmware node on a CAN bus",
+    p = add_parser(
+        subparsers, "controller",
         description="Run the adaptive fuzzy controller firmware at the control rate on its own clock: read sensor "
                     "frames, send valve commands. Runs alone against any bus, e.g. against a real servo valve. "
                     "The reference trajectory starts when the firmware enters Running, with its first valid sample.")

@@ -11,14 +11,15 @@ from ..errors import HilError, NodeFailure
 from ..metrics import compute_metrics, format_table
 from ..scenario import load_scenario
 from ..telemetry import TelemetrySession, add_telemetry_arguments, check_ab_mode
+from . import add_parser
 from .common import add_law_argument, add_scenario_argument
 from .controller import add_trigger_arguments
 from .plant import add_timing_arguments, plant_timing_config
 
 
 def add_subparser(subparsers) -> None:
-    p = subparsers.add_parser(
-        "demo", help="run plant and controller as two processes talking over CAN",
+    p = add_parser(
+        subparsers, "demo",
         description="Start the plant emulator and the controller firmware as separate processes on a fresh "
                     "channel of the bus, run the scenario, stop both cleanly and print a summary.")
     add_scenario_argument(p)

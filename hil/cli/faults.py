@@ -9,13 +9,14 @@ from pathlib import Path
 from ..bus.config import add_bus_arguments, bus_config_from_args
 from ..errors import HilError
 from ..scenario import load_scenario
+from . import add_parser
 
 VERDICT_FAILED = 3  # the exit status when an expected reaction did not happen
 
 
 def add_subparser(subparsers) -> None:
-    p = subparsers.add_parser(
-        "faults", help="run the fault matrix: each fault, the expected reaction, what happened",
+    p = add_parser(
+        subparsers, "faults",
         description="Run a short hil demo per fault (lockstep where the fault allows, else real time), each fault "
                     "from t = 2 s, and print a table: the fault, the expected reaction, what happened, the reaction "
                     f"time, whether the loop recovered, frames rejected against injected, and the tracking error "

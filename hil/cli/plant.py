@@ -8,6 +8,7 @@ from ..nodes.plant import PlantNode, PlantNodeConfig
 from ..nodes.runner import add_node_arguments, common_config, run_node
 from ..scenario import load_scenario
 from ..telemetry import add_telemetry_arguments
+from . import add_parser
 from .common import add_scenario_argument, at_least_one, milliseconds
 
 
@@ -24,8 +25,8 @@ def add_timing_arguments(p) -> None:
 
 
 def add_subparser(subparsers) -> None:
-    p = subparsers.add_parser(
-        "plant", help="run the plant emulator node on a CAN bus",
+    p = add_parser(
+        subparsers, "plant",
         description="Integrate the servo model at the plant rate on the plant's own clock, publish sensor frames "
                     "and apply each valve command from the moment it arrives. Runs alone against any bus, e.g. with "
                     "firmware on real hardware.")

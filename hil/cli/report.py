@@ -7,11 +7,12 @@ from pathlib import Path
 from ..metrics import compute_metrics, format_table
 from ..report import record_from_recording
 from ..scenario import load_scenario
+from . import add_parser
 
 
 def add_subparser(subparsers) -> None:
-    p = subparsers.add_parser(
-        "report", help="regenerate figures and metrics from a .rrd recording",
+    p = add_parser(
+        subparsers, "report",
         description="Read a Rerun recording of a run (hil demo, simulate, plant + controller) with Rerun's own "
                     "reader and regenerate the paper's four panels and the metrics table.")
     p.add_argument("recording", type=Path, metavar="PATH.rrd")

@@ -11,12 +11,13 @@ from ..scenario import load_scenario
 from ..simulate import run_in_process, run_label
 from ..telemetry import add_telemetry_arguments, telemetry_from_args
 from ..telemetry.blueprint import CONTROLLER, CONTROLLER_MAIN, PLANT, PLANT_PHYSICS
+from . import add_parser
 from .common import Progress, add_law_argument, add_scenario_argument, numbered_path
 
 
 def add_subparser(subparsers) -> None:
-    p = subparsers.add_parser(
-        "simulate", help="run a scenario in one process (no bus), deterministically",
+    p = add_parser(
+        subparsers, "simulate",
         description="Run plant and controller firmware in one process, in lockstep, as fast as the CPU "
                     "allows, and print the tracking metrics.")
     add_scenario_argument(p, multiple=True)

@@ -6,14 +6,15 @@ import argparse
 import sys
 from pathlib import Path
 
+from . import add_parser
 from .common import at_least_one, positive_float
 
 
 def add_subparser(subparsers) -> None:
     from ..sweep.spec import shipped_sweeps
 
-    p = subparsers.add_parser(
-        "sweep", help="run a parameter grid or Monte Carlo sweep of closed loops, all laws side by side",
+    p = add_parser(
+        subparsers, "sweep",
         description="Run every run of a sweep spec (TOML: base scenario, laws, [grid] and/or [random]) in the batch "
                     "simulator; write DIR/runs.csv, DIR/summary.json and the plots, and print the per-law summary.")
     p.add_argument("spec", metavar="SPEC", help=f"a sweep spec file, or a shipped one: {', '.join(shipped_sweeps())}")

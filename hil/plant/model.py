@@ -21,6 +21,7 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 from .params import PlantParams
+from .supply import ConstantSupply
 
 
 class PlantState(NamedTuple):
@@ -109,6 +110,7 @@ class Plant:
         self._leak = p.leakage_coefficient_m3_s_pa
         self._compliance = 4.0 * p.bulk_modulus_pa / p.total_volume_m3  # 4 beta_e / V_t
         # Q_L = flow_gain * (u - d(u)) * sqrt(P_s - sgn P_L)
+        self._constant_ps = supply.pressure_pa if isinstance(supply, ConstantSupply) else None
         self._flow_gain = (p.discharge_coefficient * p.orifice_area_gradient_m * p.valve_gain_m_v
                            / math.sqrt(p.fluid_density_kg_m3))
 
@@ -151,11 +153,16 @@ class Plant:
         supply = self.supply
         area, damping, stiffness, leak, inv_m, comp = (self._area, self._damping, self._stiffness, self._leak,
                                                        self._inv_mass, self._compliance)
-        h = 0.5 * dt
-        for j in range(k, k + n):
-            t = t0 + j * dt
-            x, v, pl = rk4_step(area, damping, stiffness, leak, inv_m, comp, g, s, x, v, pl,
-                                supply(t), supply(t + h), supply(t + dt), dt)
+        ps = self._constant_ps
+        if ps is not None:  # a constant supply: the same values, without three calls a step
+            for _ in range(n):
+                x, v, pl = rk4_step(area, damping, stiffness, leak, inv_m, comp, g, s, x, v, pl, ps, ps, ps, dt)
+        else:
+            h = 0.5 * dt
+            for j in range(k, k + n):
+                t = t0 + j * dt
+                x, v, pl = rk4_step(area, damping, stiffness, leak, inv_m, comp, g, s, x, v, pl,
+                                    supply(t), supply(t + h), supply(t + dt), dt)
         self.x, self.x_dot, self.p_load = x, v, pl
         self.steps = k + n
 

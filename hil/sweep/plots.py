@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.colors import LogNorm  # noqa: E402
 
 from .run import SweepOutcome, rerun_traced, worst_runs  # noqa: E402
 
@@ -34,12 +35,22 @@ def heatmap(outcome: SweepOutcome, out: Path) -> Path | None:
     for row in outcome.rows():
         v = np.inf if row["diverged"] else row["rms_2nd_m"] * 1e3
         rms[row["law"]][ys.index(row[ky]), xs.index(row[kx])] = v
-    finite = np.concatenate([a[np.isfinite(a)] for a in rms.values()])
-    vmax = float(np.percentile(finite, 98)) if finite.size else 1.0
+    finite = np.concatenate([a[np.isfinite(a) & (a > 0)] for a in rms.values()])
+    vmax = float(finite.max()) if finite.size else 1.0
+    # one log scale for every panel: the laws differ by orders of magnitude
+    norm = LogNorm(vmin=max(float(finite.min()), vmax * 1e-6) if finite.size else 1e-3, vmax=vmax)
+    def edges(v):  # cell edges halfway between the values, so that each cell is centred on its value
+        v = np.sort(np.asarray(v, dtype=float))
+        mid = (v[1:] + v[:-1]) / 2 if v.size > 1 else np.array([])
+        lo = v[0] - (mid[0] - v[0] if mid.size else 0.5)
+        hi = v[-1] + (v[-1] - mid[-1] if mid.size else 0.5)
+        return np.concatenate([[lo], mid, [hi]])
+
+    order_x, order_y = np.argsort(xs), np.argsort(ys)
     for ax, law in zip(axes[0], laws, strict=True):
-        im = ax.imshow(np.where(np.isinf(rms[law]), vmax, rms[law]), origin="lower", aspect="auto",
-                       extent=(min(xs), max(xs), min(ys), max(ys)), vmin=0, vmax=vmax, cmap="viridis")
-        ax.set_title(f"{law}: RMS 2nd period [mm]")
+        grid = np.where(np.isinf(rms[law]), vmax, rms[law])[np.ix_(order_y, order_x)]
+        im = ax.pcolormesh(edges(xs), edges(ys), grid, norm=norm, cmap="viridis")
+        ax.set_title(f"{law}: RMS 2nd period [mm]" + ("" if np.isfinite(rms[law]).all() else " (diverged: top colour)"))
         ax.set_xlabel(kx)
         ax.set_ylabel(ky)
     fig.colorbar(im, ax=axes[0].tolist(), shrink=0.85)
@@ -54,7 +65,8 @@ def ecdf(outcome: SweepOutcome, out: Path) -> Path:
         rms = np.sort([m["rms_2nd_m"] * 1e3 for lw, m in zip(outcome.laws, outcome.result.metrics, strict=True)
                        if lw == law and not m["diverged"]])
         if rms.size:
-            ax.step(rms, np.arange(1, rms.size + 1) / s["runs"], where="post", label=f"{law} ({s['diverged']} diverged)")
+            ax.step(rms, np.arange(1, rms.size + 1) / s["runs"], where="post",
+                    label=f"{law} ({s['diverged']} diverged)")
     spec_mm = next(iter(outcome.summary.values()))["spec_rms_m"] * 1e3
     ax.axvline(spec_mm, color="k", ls=":", lw=1, label=f"spec {spec_mm:g} mm")
     ax.set_xscale("log")

@@ -17,8 +17,9 @@
 With both tables, every grid point gets the random draws. The keys are dotted scenario keys; each
 run's scenario is validated as a scenario file is, and a value it refuses is reported with the
 sweep file, the run and the key. The firmware's nominal model stays at the base's values when a
-plant key is swept (its catalogue does not change with the plant). Unless ``sensors.seed`` is swept, run i's sensor noise is seeded
-with ``seed + i``, the same for every law: the laws are compared on the same noise.
+plant key is swept (its catalogue does not change with the plant). Unless ``sensors.seed`` is
+swept, run i's sensor noise is seeded with ``seed + i``, the same for every law: the laws are
+compared on the same noise.
 """
 
 from __future__ import annotations
@@ -109,7 +110,8 @@ def _draw(path, key, value) -> Draw:
         return Draw(kind, float(pct), clip=clip)
     pair = value[kind]
     if not isinstance(pair, list) or len(pair) != 2:
-        raise SweepError(f"{path}: random.{key}.{kind}: must be a pair [{'low, high' if kind == 'uniform' else 'mean, sd'}]")
+        pair_of = "low, high" if kind == "uniform" else "mean, sd"
+        raise SweepError(f"{path}: random.{key}.{kind}: must be a pair [{pair_of}]")
     a, b = (_number(path, f"random.{key}.{kind}", x) for x in pair)
     if kind == "uniform" and not a < b:
         raise SweepError(f"{path}: random.{key}.uniform: low must be below high, got {pair}")
@@ -158,7 +160,8 @@ def load_sweep(ref: str) -> SweepSpec:
         raise SweepError(f"{path}: not valid TOML: {exc}") from None
     unknown = set(data) - TOP_KEYS
     if unknown:
-        raise SweepError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}: a sweep has {', '.join(sorted(TOP_KEYS))}")
+        raise SweepError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}: "
+                         f"a sweep has {', '.join(sorted(TOP_KEYS))}")
     base = data.get("base", "paper-constant")
     if not isinstance(base, str):
         raise SweepError(f"{path}: base: must be a scenario name or path (a string), got {base!r}")

@@ -88,8 +88,8 @@ def main() -> None:
                 continue
             _, out = timed([py, "-c", CHILD, engine, str(n)])
             r = json.loads(out.strip().splitlines()[-1])
-            print(f"  {engine:6s} {n:6d} {r['wall_s'] / n * 1e3:8.2f} ms {r['wall_s']:9.2f} s {r['peak_rss_mb']:6.0f} MB"
-                  f"  (RMS {r['rms_2nd_mm']:.3f} mm, {r['diverged']} diverged)")
+            print(f"  {engine:6s} {n:6d} {r['wall_s'] / n * 1e3:8.2f} ms {r['wall_s']:9.2f} s "
+                  f"{r['peak_rss_mb']:6.0f} MB  (RMS {r['rms_2nd_mm']:.3f} mm, {r['diverged']} diverged)")
 
 
 if __name__ == "__main__":

@@ -79,6 +79,11 @@ class PlantNode(NodeBase):
         self.plant = Plant(s.plant_params, s.supply_profile(), s.plant_dt,
                            PlantState(init.x_m, init.x_dot_m_s, init.load_pressure_pa))
         self.valve = TimedValve(self.plant)
+        # the sensors' view of the plant (hil.plant.sensors): None when ideal. Their lag runs at
+        # every plant step, published or not, so the frames carry what `hil simulate` reads.
+        model = s.sensor_model()
+        self._sensors = model.reader(s.plant_dt) if model is not None else None
+        self._reading = self._sensors.read(0, self.plant.sensors()) if self._sensors is not None else None
         self.h = s.plant_dt
         self.T = s.control_dt
         self.ratio = s.steps_per_control
@@ -137,7 +142,7 @@ class PlantNode(NodeBase):
         self.port.drain(self._handle)
 
     def _publish_sensors(self) -> int | None:
-        x, v, a = self.plant.sensors()
+        x, v, a = self.plant.sensors() if self._sensors is None else self._reading
         sent = self.clock()
         msg = self.port.send("PlantSensors", {"Position": x, "Velocity": v, "Acceleration": a})
         if msg is None:
@@ -200,6 +205,8 @@ class PlantNode(NodeBase):
                 LOG.warning("plant: commands are back: leaving fail-safe")
             if self.state != RUNNING:
                 self._set_state(RUNNING, te)
+        if self._sensors is not None:
+            self._reading = self._sensors.read(plant.steps, plant.sensors())
         counter, sent = self._sample
         self._sample = (-1.0, math.nan)
         if self.ab is not None and (plant.steps - 1) % self.ratio == 0:  # a control period began at t0

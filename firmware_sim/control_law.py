@@ -32,7 +32,7 @@ from .model import NominalModel
 
 @dataclass(frozen=True)
 class PidGains:
-    """The ``pid`` law's gains (firmware_sim.laws): tuned once for the nominal plant (README)."""
+    """The ``pid`` law's gains (firmware_sim.laws): tuned once for the nominal plant (docs/simulation.md)."""
 
     kp_v_m: float = 1200.0  # on the position error x_d - x: half the gain at which the loop starts to ring
     ki_v_m_s: float = 16000.0  # on its integral: kp / Ti, Ti = 4 / (loop crossover, 0.0454 kp rad/s)

@@ -33,15 +33,6 @@ def active_rules(centres: Sequence[float], u_hat: float) -> tuple[int, float, fl
     return i, 1.0 - w_hi, w_hi
 
 
-def memberships(centres: Sequence[float], u_hat: float) -> list[float]:
-    """All N normalised firing strengths psi_r(u_hat) (mostly zeros)."""
-    psi = [0.0] * len(centres)
-    i, w_lo, w_hi = active_rules(centres, u_hat)
-    psi[i] += w_lo
-    psi[i + 1] += w_hi
-    return psi
-
-
 def estimate(weights: Sequence[float], centres: Sequence[float], u_hat: float) -> float:
     """d_hat(u_hat) = D_hat^T Psi(u_hat)  (paper eq. "dc_vetor")."""
     i, w_lo, w_hi = active_rules(centres, u_hat)

@@ -43,6 +43,3 @@ class ConstantTrajectory:
 
     def sample(self, t: float) -> tuple[float, float, float, float]:
         return self.position_m, 0.0, 0.0, 0.0
-
-
-TRAJECTORIES = {"sine": SineTrajectory, "constant": ConstantTrajectory}

@@ -55,6 +55,8 @@ class DemoOptions:
     allow_network: bool = False
     lockstep: bool = False
     law: str | None = None  # None: the scenario's
+    dbc: Path | None = None  # None: the shipped catalogue
+    progress: object = None  # called with the seconds since the nodes started, while they run
     busy_poll: bool = True  # the nodes spin briefly on the bus while waiting for a reply
     realtime_priority: bool = False
     pin: bool = False  # each node's loop on a CPU of its own (the first two this process may use)
@@ -134,6 +136,8 @@ def _node_command(kind: str, opts: DemoOptions, run_dir: Path, duration_s: float
         cmd += ["--cpu", str(pin_cpus()[NODES.index(kind)])]
     if kind == "controller" and opts.law is not None:
         cmd += ["--law", opts.law]
+    if opts.dbc is not None:
+        cmd += ["--dbc", str(opts.dbc)]
     cmd += opts.extra_plant_args if kind == "plant" else opts.extra_controller_args
     return cmd
 
@@ -276,8 +280,11 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 _start(procs[kind])
             faults.started()
             budget = opts.duration_s * (4.0 if opts.lockstep else 1.0) + 30.0
-            deadline = time.monotonic() + budget
+            started = time.monotonic()
+            deadline = started + budget
             while any(p.poll() is None for p in procs.values()):
+                if opts.progress is not None:
+                    opts.progress(time.monotonic() - started)
                 if any(p.poll() not in (None, 0) for k, p in procs.items() if k not in faults.dead):
                     break  # one failed: stop the other
                 if time.monotonic() > deadline:

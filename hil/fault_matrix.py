@@ -288,14 +288,14 @@ def _killed_controller(o: Outcome) -> Verdict:
 
 
 def run_case(case: Case, scenario: Scenario, scenario_ref: str, bus: BusConfig,
-             baseline: dict[bool, Outcome]) -> dict:
+             baseline: dict[bool, Outcome], dbc: Path | None = None) -> dict:
     """Run one case; its row of the matrix."""
-    db = load_database()
+    db = load_database(dbc)
     specs = [parse_fault(f, db) for f in case.faults]
     plant_args = [a for s in specs if s.sender == "Plant" for a in ("--fault", s.text)]
     controller_args = [a for s in specs if s.sender == "Controller" for a in ("--fault", s.text)]
     outcome, failures = _run(scenario, scenario_ref, bus, case.duration_s, case.lockstep, plant_args,
-                             controller_args, [s for s in specs if s.is_process])
+                             controller_args, [s for s in specs if s.is_process], dbc)
     row = {"case": case.name, "faults": case.faults, "mode": "lockstep" if case.lockstep else "real time",
            "expected": case.expected}
     if outcome is None:
@@ -321,9 +321,9 @@ def _offset_of(o: Outcome) -> float:
     return reference_offset(o.plant, o.controller) if o.controller and o.plant else 0.0
 
 
-def _run(scenario, scenario_ref, bus, duration, lockstep, plant_args, controller_args, process):
+def _run(scenario, scenario_ref, bus, duration, lockstep, plant_args, controller_args, process, dbc=None):
     with tempfile.TemporaryDirectory(prefix="hil-faults-") as d:
-        opts = DemoOptions(scenario=scenario, scenario_ref=scenario_ref, duration_s=duration, bus=bus,
+        opts = DemoOptions(scenario=scenario, scenario_ref=scenario_ref, duration_s=duration, bus=bus, dbc=dbc,
                            lockstep=lockstep, telemetry_args=["--rerun", "off"], run_dir=Path(d),
                            extra_plant_args=plant_args, extra_controller_args=controller_args,
                            process_faults=process)
@@ -338,11 +338,11 @@ def _run(scenario, scenario_ref, bus, duration, lockstep, plant_args, controller
                    res.process_faults, scenario.trajectory()), res.failures
 
 
-def baselines(scenario, scenario_ref, bus, duration: float = 5.0) -> dict[bool, Outcome]:
+def baselines(scenario, scenario_ref, bus, duration: float = 5.0, dbc: Path | None = None) -> dict[bool, Outcome]:
     """Runs without faults, real time and lockstep, that the cases' tracking is set against."""
     out = {}
     for lockstep in (False, True):
-        outcome, _ = _run(scenario, scenario_ref, bus, duration, lockstep, [], [], [])
+        outcome, _ = _run(scenario, scenario_ref, bus, duration, lockstep, [], [], [], dbc)
         if outcome is not None:
             out[lockstep] = outcome
     return out

@@ -9,8 +9,8 @@ the key and the problem.
 
 from __future__ import annotations
 
+import difflib
 import itertools
-import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -34,7 +34,8 @@ NonNegative = Annotated[float, Field(ge=0)]
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    # allow_inf_nan=False: every number must be finite (an inf rate or a nan amplitude is refused)
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 class PlantSection(_Section):
@@ -79,7 +80,7 @@ LawName = Literal[LAW_NAMES]  # type: ignore[valid-type]
 
 
 class PidSection(_Section):
-    """The ``pid`` law's gains; the defaults are the tuning for the nominal plant (README)."""
+    """The ``pid`` law's gains; the defaults are the tuning for the nominal plant (docs/simulation.md)."""
 
     kp_v_m: NonNegative = _PID.kp_v_m
     ki_v_m_s: NonNegative = _PID.ki_v_m_s
@@ -298,9 +299,15 @@ def _resolve(ref: str, relative_to: Path | None) -> Path:
     if relative_to is not None and not path.is_absolute():
         path = relative_to.parent / path
     if path.suffix != ".toml" and not path.exists():
-        names = ", ".join(shipped_scenarios())
-        raise ScenarioError(f"unknown scenario {ref!r}: give a .toml path or one of: {names}")
+        names = shipped_scenarios()
+        raise ScenarioError(f"unknown scenario {ref!r}{_did_you_mean(ref, names)}: give a .toml path or one of: "
+                            f"{', '.join(names)}")
     return path
+
+
+def _did_you_mean(word: str, choices) -> str:
+    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def _load_raw(path: Path, seen: tuple[Path, ...] = ()) -> dict:
@@ -312,14 +319,33 @@ def _load_raw(path: Path, seen: tuple[Path, ...] = ()) -> dict:
         return data
     if not isinstance(base, str):
         raise ScenarioError(f"{path}: base: must be a scenario name or path (a string), got {base!r}")
-    return _merge(_load_raw(_resolve(base, path), seen + (path.resolve(),)), data)
+    try:
+        base_path = _resolve(base, path)
+        return _merge(_load_raw(base_path, seen + (path.resolve(),)), data)
+    except ScenarioError as exc:
+        if str(exc).startswith(f"{path}: "):
+            raise
+        raise ScenarioError(f"{path}: base: {exc}") from None
+
+
+def _known_keys(loc: tuple) -> list[str]:
+    """The keys allowed where ``loc`` points (its parent section's fields)."""
+    model = ScenarioFile
+    for part in loc[:-1]:
+        field = getattr(model, "model_fields", {}).get(part)
+        model = field.annotation if field is not None else None
+        if not isinstance(model, type):
+            return []
+    return list(getattr(model, "model_fields", {}))
 
 
 def _describe(err: dict) -> str:
     loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
     kind = err["type"]
     if kind == "extra_forbidden":
-        return f"{loc}: unknown key"
+        return f"{loc}: unknown key{_did_you_mean(str(err['loc'][-1]), _known_keys(err['loc']))}"
+    if kind == "finite_number":
+        return f"{loc}: must be a finite number (got {err['input']!r})"
     if kind == "missing":
         return f"{loc}: missing value"
     msg = err["msg"].removeprefix("Value error, ")
@@ -337,7 +363,4 @@ def load_scenario(ref: str) -> Scenario:
     except ValidationError as exc:
         problems = "; ".join(_describe(e) for e in exc.errors())
         raise ScenarioError(f"{path}: {problems}") from None
-    for key, value in raw.get("run", {}).items():
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ScenarioError(f"{path}: run.{key}: must be finite")
     return Scenario(name=path.stem, source=str(path), spec=spec)

@@ -203,10 +203,10 @@ class Pacer:
 
     ``warm``, if given, is called over and over during the spin instead of just reading the clock,
     as long as another call fits before the deadline (twice the last call's
-    duration). A node passes the rehearsal of its hot path: on this VM, code that runs right
-    after a 2 ms sleep takes 2 to 3 times as long as the same code run warm (caches and branch
-    predictors have gone cold), and rehearsing it in the last few hundred microseconds brings
-    the work after the deadline back to nearly its warm cost.
+    duration). A node passes the rehearsal of its hot path: code that runs right after a sleep
+    runs cold (caches and branch predictors), and rehearsing it in the last few hundred
+    microseconds brings the work after the deadline back to nearly its warm cost
+    (docs/benchmarks.md).
 
     ``clock`` and ``sleep`` can be replaced, e.g. by a fake clock in tests.
     """

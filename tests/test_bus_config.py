@@ -14,12 +14,11 @@ import can
 import can.util
 import pytest
 
+from hil.bus.args import add_bus_arguments, bus_config_from_args
 from hil.bus.config import (
     INTERFACE_LOCAL_GROUP,
     PYTHON_CAN_DEFAULT_GROUP,
     BusConfig,
-    add_bus_arguments,
-    bus_config_from_args,
     check_safety,
     fresh_port,
     open_bus,
@@ -489,3 +488,25 @@ def test_config_is_frozen_and_owns_its_options():
     assert cfg.options == {"port": 1}
     with pytest.raises(AttributeError):
         cfg.interface = "virtual"  # type: ignore[misc]
+
+
+@pytest.mark.parametrize("argv", [
+    ["-i", "udp_multicast", "-c", "ff11::1", "--bus-kwargs", "port=5", "hop_limit=0"],
+    ["--interface", "udp_multicast", "--channel", "ff11::1", "--bus-option", "port=5", "--bus-kwargs", "hop_limit=0"],
+    ["--bus", "udp_multicast", "-c", "ff11::1", "--bus-kwargs", "port=5", "hop_limit=0"],
+])
+def test_python_can_spellings_of_the_bus_are_the_same_bus(argv):
+    ours = ["--bus", "udp_multicast:ff11::1", "--bus-option", "port=5", "--bus-option", "hop_limit=0"]
+    assert bus_config_from_args(_parse(argv)) == bus_config_from_args(_parse(ours)) == BusConfig(
+        "udp_multicast", "ff11::1", {"port": 5, "hop_limit": 0})
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--bus", "virtual", "-i", "virtual"], "not both"),
+    (["-c", "vcan0"], "-c/--channel needs -i/--interface"),
+    (["--bus", "socketcan:vcan0", "-c", "vcan1"], "names a channel already"),
+    (["-i", "udp_multicast", "-c", PYTHON_CAN_DEFAULT_GROUP], "--allow-network"),
+])
+def test_conflicting_or_unsafe_bus_spellings_are_refused(argv, message):
+    with pytest.raises(BusConfigError, match=message):
+        bus_config_from_args(_parse(argv))

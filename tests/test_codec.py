@@ -558,16 +558,16 @@ def test_fuzz_encode_never_raises(db):
 
 def test_table_crc_is_in_use():
     """The table CRC agreed with cantools at import (otherwise the slow fallback is used)."""
-    from hil.bus import codec
+    from hil.bus import codec, e2e
 
-    assert codec.crc8_profile2 is codec._crc8_fast
-    assert codec._crc8_cantools(bytes(range(8)), 0x22) == codec._crc8_fast(bytes(range(8)), 0x22)
+    assert codec.crc8_profile2 is e2e.crc8_profile2 is e2e._crc8_fast
+    assert e2e._crc8_cantools(bytes(range(8)), 0x22) == e2e._crc8_fast(bytes(range(8)), 0x22)
 
 
 # ------------------------------------------------------------------------------- fast packing
 
 def _random_raw(message, rng):
-    from hil.bus.codec import _bit_limits
+    from hil.bus.dbc import _bit_limits
 
     return {sig.name: rng.randint(*_bit_limits(sig)) for sig in message.signals}
 
@@ -593,7 +593,7 @@ def test_fast_packing_of_big_endian_signals():
     """Motorola (big-endian) signals, mixed with Intel ones, pack as cantools packs them."""
     from cantools.database.can import Message, Signal
 
-    from hil.bus.codec import _layout
+    from hil.bus.dbc import _layout
 
     message = Message(frame_id=0x123, name="Mixed", length=8, signals=[
         Signal("A", start=7, length=12, byte_order="big_endian", is_signed=True),
@@ -608,7 +608,7 @@ def test_fast_packing_of_big_endian_signals():
 
 def test_packing_falls_back_to_cantools_when_formats_disagree(db, monkeypatch, caplog):
     """Should the compiled formats ever pack differently, the codec uses cantools' own calls."""
-    from hil.bus import codec as codec_module
+    from hil.bus import dbc as codec_module
 
     real = codec_module.create_encode_decode_formats
 
@@ -627,7 +627,7 @@ def test_packing_falls_back_to_cantools_when_formats_disagree(db, monkeypatch, c
         return type(formats)(formats.big_endian, Off(), formats.padding_mask)
 
     monkeypatch.setattr(codec_module, "create_encode_decode_formats", shifted)
-    with caplog.at_level(logging.WARNING, logger="hil.bus.codec"):
+    with caplog.at_level(logging.WARNING, logger="hil.bus.dbc"):
         plant, controller = Codec("Plant", db=db), Codec("Controller", db=db)
     assert "fast packing unavailable" in caplog.text
     spec = plant._by_name["PlantSensors"]
@@ -640,10 +640,10 @@ def test_packing_falls_back_to_cantools_when_formats_disagree(db, monkeypatch, c
 
 def test_packing_falls_back_to_cantools_without_the_helper(db, monkeypatch, caplog):
     """A cantools without ``create_encode_decode_formats`` still gives a working codec."""
-    from hil.bus import codec as codec_module
+    from hil.bus import dbc as codec_module
 
     monkeypatch.setattr(codec_module, "create_encode_decode_formats", None)
-    with caplog.at_level(logging.WARNING, logger="hil.bus.codec"):
+    with caplog.at_level(logging.WARNING, logger="hil.bus.dbc"):
         plant, controller = Codec("Plant", db=db), Codec("Controller", db=db)
     assert "is missing" in caplog.text
     frame = controller.encode("ValveCommand", SAMPLES["ValveCommand"])

@@ -14,12 +14,21 @@ from firmware_sim.control_law import (
     step,
     step_nocomp,
 )
-from firmware_sim.fuzzy import PAPER_CENTRES_V, active_rules, estimate, memberships
+from firmware_sim.fuzzy import PAPER_CENTRES_V, active_rules, estimate
 from firmware_sim.model import NominalModel
 from firmware_sim.reference import ConstantTrajectory, SineTrajectory
 from hil.plant.params import PlantParams
 
 C = PAPER_CENTRES_V
+
+
+def memberships(centres, u_hat):
+    """All N normalised firing strengths psi_r(u_hat), from the two that fire."""
+    psi = [0.0] * len(centres)
+    i, w_lo, w_hi = active_rules(centres, u_hat)
+    psi[i] += w_lo
+    psi[i + 1] += w_hi
+    return psi
 
 
 def params(**kw):

@@ -19,7 +19,7 @@ from hil.nodes.controller import ControllerNode, ControllerNodeConfig
 from hil.nodes.plant import PlantNode, PlantNodeConfig
 from hil.nodes.port import BusPort
 from hil.scenario import load_scenario
-from hil.telemetry.recorder import NullTelemetry
+from hil.telemetry.groups import NullTelemetry
 
 _channels = itertools.count()
 

@@ -98,3 +98,33 @@ def test_base_cycle(tmp_path):
     write(tmp_path, 'base = "b.toml"\n', "a.toml")
     write(tmp_path, 'base = "a.toml"\n', "b.toml")
     reject(tmp_path / "a.toml", "cycle")
+
+
+@pytest.mark.parametrize("section, key, value", [
+    ("run", "plant_rate_hz", "inf"), ("plant", "total_mass_kg", "inf"), ("trajectory", "amplitude_m", "nan"),
+    ("supply", "pressure_pa", "-inf"), ("initial", "x_m", "nan"), ("sensors.x_ddot", "noise_sd", "inf"),
+])
+def test_non_finite_values_are_refused_naming_the_key(tmp_path, section, key, value):
+    p = write(tmp_path, f'base = "paper-constant"\n[{section}]\n{key} = {value}\n')
+    reject(p, f"{section}.{key}: must be a finite number")
+
+
+def test_an_unknown_key_gets_the_nearest_name(tmp_path):
+    p = write(tmp_path, 'base = "paper-constant"\n[plant]\ntotal_mas_kg = 250.0\n')
+    reject(p, "plant.total_mas_kg: unknown key (did you mean 'total_mass_kg'?)")
+    p = write(tmp_path, 'base = "paper-constant"\n[sensors.x_ddot]\nnoise = 0.1\n', "n.toml")
+    reject(p, "sensors.x_ddot.noise: unknown key (did you mean 'noise_sd'?)")
+
+
+def test_an_unknown_scenario_gets_the_nearest_name():
+    with pytest.raises(ScenarioError, match=r"unknown scenario 'paper-constnt' \(did you mean 'paper-constant'\?\)"):
+        load_scenario("paper-constnt")
+
+
+def test_a_bad_base_names_the_file_that_refers_to_it(tmp_path):
+    p = write(tmp_path, 'base = "paper-constnt"\n')
+    reject(p, f"{p}: base: unknown scenario 'paper-constnt' (did you mean 'paper-constant'?)")
+    q = write(tmp_path, 'base = "gone.toml"\n', "q.toml")
+    reject(q, f"{q}: base: ", "gone.toml: no such scenario file")
+    r = write(tmp_path, 'base = "q.toml"\n', "r.toml")
+    reject(r, f"{r}: base: {q}: base: ")

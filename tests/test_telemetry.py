@@ -30,11 +30,12 @@ from hil.telemetry import (
     open_telemetry,
     parse_sink_specs,
     read_recording,
-    sinks,
     telemetry_options,
+    viewer,
 )
 from hil.telemetry import blueprint as bp
-from hil.telemetry.sinks import HelperProcess, find_rerun_binary, free_port, grpc_url
+from hil.telemetry.sinks import grpc_url
+from hil.telemetry.viewer import HelperProcess, find_rerun_binary, free_port
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_PANELS = ("Tracking: x and x_d [m]", "Control voltage u [V]", "Tracking error x - x_d [m]",
@@ -162,7 +163,7 @@ def test_parse_unwritable_and_directory(tmp_path):
 
 def test_default_rule(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(sinks, "find_rerun_binary", lambda: "/usr/bin/rerun")
+    monkeypatch.setattr(viewer, "find_rerun_binary", lambda: "/usr/bin/rerun")
     monkeypatch.setenv("DISPLAY", ":0")
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert default_sink_specs() == [SinkSpec("spawn")]
@@ -175,7 +176,7 @@ def test_default_rule(tmp_path, monkeypatch):
     assert (tmp_path / "runs").is_dir()
     # a display but no viewer binary: save as well
     monkeypatch.setenv("DISPLAY", ":0")
-    monkeypatch.setattr(sinks, "find_rerun_binary", lambda: None)
+    monkeypatch.setattr(viewer, "find_rerun_binary", lambda: None)
     assert default_sink_specs()[0].kind == "save"
 
 
@@ -449,9 +450,9 @@ def test_two_children_save_one_file(tmp_path):
     assert any(f"rerun {out}" in m for m in messages)
 
 
-def test_merge_without_cli_and_in_process_nodes(tmp_path):
-    out = tmp_path / "py.rrd"
-    with TelemetrySession.for_parent([f"save={out}"], notify=lambda m: None, merge_with_cli=False) as session:
+def test_merge_with_in_process_nodes(tmp_path):
+    out = tmp_path / "mixed.rrd"
+    with TelemetrySession.for_parent([f"save={out}"], notify=lambda m: None) as session:
         run_children(session, rows=50, nodes=("plant",))
         tel = session.open("controller")  # a node in the parent process, as in `hil simulate`
         g = tel.group("controller", ["reference/x_d", "estimate/d_hat"])
@@ -558,10 +559,9 @@ KILLED = textwrap.dedent(r"""
 """)
 
 
-@pytest.mark.parametrize("use_cli", [True, False], ids=["cli-merge", "python-merge"])
-def test_killed_child_keeps_what_it_flushed(tmp_path, use_cli):
+def test_killed_child_keeps_what_it_flushed(tmp_path):
     out = tmp_path / "killed.rrd"
-    with TelemetrySession.for_parent([f"save={out}"], notify=lambda m: None, merge_with_cli=use_cli) as session:
+    with TelemetrySession.for_parent([f"save={out}"], notify=lambda m: None) as session:
         part = [a for a in session.child_args() if a.startswith("part=")][0]
         p = subprocess.Popen([sys.executable, "-c", KILLED, part, session.recording_id], cwd=REPO, env=child_env(),
                              stdout=subprocess.PIPE, text=True)
@@ -672,7 +672,7 @@ def test_paced_flusher_works_only_while_the_loop_sleeps(tmp_path):
 
 def test_helper_processes_run_in_the_background_of_the_loops(tmp_path):
     """A viewer or server takes only the CPU the real-time loops leave (SCHED_IDLE, via chrt)."""
-    if not hasattr(os, "sched_getscheduler") or not sinks.shutil.which("chrt"):
+    if not hasattr(os, "sched_getscheduler") or not viewer.shutil.which("chrt"):
         pytest.skip("no SCHED_IDLE here")
     helper = HelperProcess([sys.executable, "-c", "import time; time.sleep(30)"], "sleeper",
                            log_path=tmp_path / "sleeper.log")

@@ -14,7 +14,8 @@ from helpers_hil import bus_args, fresh_port, run_hil
 from hil.errors import HilError
 from hil.telemetry import TelemetrySession, open_telemetry, read_recording
 from hil.telemetry.ab import ABCounter, ABWindows, neighbour_ratios
-from hil.telemetry.recorder import Telemetry, _Stream
+from hil.telemetry.flusher import _Stream
+from hil.telemetry.telemetry import Telemetry
 
 S = 1_000_000_000  # ns
 

@@ -24,7 +24,6 @@ passes ``--allow-network``.
 
 from __future__ import annotations
 
-import argparse
 import difflib
 import ipaddress
 import re
@@ -427,54 +426,3 @@ def open_bus(
             f"{cfg.channel if cfg.channel is not None else 'default'}): {cause}. "
             f"Hint: {_hint(cfg, exc)}"
         ) from exc
-
-
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--bus``, ``--bus-option KEY=VALUE`` (repeatable) and ``--allow-network``.
-
-    Destinations: ``bus``, ``bus_options`` (list) and ``allow_network``.
-    """
-    group = parser.add_argument_group("CAN bus")
-    group.add_argument(
-        "--bus",
-        metavar="INTERFACE[:CHANNEL]",
-        default=None,
-        help=(
-            "python-can interface and channel, split at the first colon, e.g. "
-            f"udp_multicast:{INTERFACE_LOCAL_GROUP}, socketcan:vcan0, virtual, "
-            "pcan:PCAN_USBBUS1. Default: python-can's configuration (CAN_INTERFACE, "
-            "CAN_CHANNEL, ~/can.conf) if it names an interface, else udp_multicast on the "
-            f"interface-local group {INTERFACE_LOCAL_GROUP}, which never leaves this host"
-        ),
-    )
-    group.add_argument(
-        "--bus-option",
-        dest="bus_options",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help=(
-            "extra can.Bus keyword argument, repeatable, e.g. port=50123, bitrate=500000, "
-            "hop_limit=1; values are typed as int, float, true/false or string"
-        ),
-    )
-    group.add_argument(
-        "--allow-network",
-        action="store_true",
-        default=False,
-        help=(
-            "allow udp_multicast groups wider than interface-local (e.g. python-can's default "
-            "ff15:… or IPv4 groups) and hop_limit > 1: CAN frames then reach the network"
-        ),
-    )
-
-
-def bus_config_from_args(ns: argparse.Namespace) -> BusConfig:
-    """The :class:`BusConfig` of parsed :func:`add_bus_arguments` arguments.
-
-    Runs :func:`check_safety` with ``ns.allow_network`` so a refused bus fails at start-up; pass
-    ``allow_network=ns.allow_network`` to :func:`open_bus` as well.
-    """
-    cfg = parse_bus_spec(getattr(ns, "bus", None), getattr(ns, "bus_options", None) or ())
-    check_safety(cfg, bool(getattr(ns, "allow_network", False)))
-    return cfg

@@ -1,7 +1,9 @@
 """The ``hil`` command line. One module per subcommand, each with ``add_subparser(subparsers)``.
 
 A user sees ``error: <message>`` and exit status 1 for anything they can cause; a traceback only
-with ``--debug``. Ctrl-C exits with status 130 after the subcommand has cleaned up.
+with ``--debug``. Exit codes: 0 ok, 1 error, 2 usage (argparse's, or a ``--fail-if`` that cannot
+be checked), 3 a verdict failed (:mod:`hil.verdict`), 130 interrupted (Ctrl-C, after the
+subcommand has cleaned up).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import sys
 
 from .. import __version__
 from ..errors import HilError
+from ..verdict import EXIT_ERROR, EXIT_INTERRUPTED, EXIT_USAGE, VerdictError
 
 #: subcommand -> its one-line help. The module hil.cli.<name> is imported only when the subcommand
 #: runs (or for its own --help), so a command loads what it needs and nothing else.
@@ -25,6 +28,7 @@ SUBCOMMANDS = {
     "controller": "run the controller firmware node on a CAN bus",
     "report": "regenerate figures and metrics from a .rrd recording",
     "faults": "run the fault matrix: each fault, the expected reaction, what happened",
+    "replay": "re-run the firmware on a recorded CAN trace and compare its commands, or play a trace onto a bus",
 }
 
 
@@ -69,18 +73,23 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
+    except VerdictError as exc:  # a check that cannot be made: a usage error, like argparse's
+        if args.debug:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except HilError as exc:
         if args.debug:
             raise
         print(f"error: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_ERROR
     except KeyboardInterrupt:
         if args.debug:
             raise
         print("interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as exc:  # a bug: say so briefly unless --debug
         if args.debug:
             raise
         print(f"error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", file=sys.stderr)
-        return 1
+        return EXIT_ERROR

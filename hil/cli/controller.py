@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..bus.config import add_bus_arguments
+from ..bus.args import add_bus_arguments
 from ..nodes.controller import ControllerNode, ControllerNodeConfig
 from ..nodes.runner import add_node_arguments, common_config, run_node
 from ..nodes.timing_models import TRIGGERS
 from ..scenario import load_scenario
 from ..telemetry import add_telemetry_arguments
+from ..verdict import CONTROLLER, add_verdict_arguments, parse_checks
 from . import add_parser
 from .common import add_law_argument, add_scenario_argument, at_least_one, milliseconds
 
@@ -36,7 +37,7 @@ def add_subparser(subparsers) -> None:
                     "The reference trajectory starts when the firmware enters Running, with its first valid sample.")
     add_scenario_argument(p)
     add_bus_arguments(p)
-    add_node_arguments(p)
+    add_node_arguments(p, "controller")
     add_trigger_arguments(p)
     add_law_argument(p)
     p.add_argument("--stale-after", type=at_least_one, default=4, metavar="N",
@@ -45,6 +46,7 @@ def add_subparser(subparsers) -> None:
                    help="write the firmware's own view, one row per control period: t, x, x_d, u, u_hat, d_hat, e "
                         "(t the reference time, x from the sample used)")
     add_telemetry_arguments(p)
+    add_verdict_arguments(p, CONTROLLER)
     p.set_defaults(func=run)
 
 
@@ -53,6 +55,7 @@ def controller_timing_config(args) -> dict:
 
 
 def run(args) -> int:
+    args.checks = parse_checks(args, CONTROLLER)  # a check that cannot be made fails before the run
     cfg = ControllerNodeConfig(**common_config(args, load_scenario(args.scenario)), **controller_timing_config(args),
                                law=args.law,
                                stale_after_periods=args.stale_after)

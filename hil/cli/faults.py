@@ -6,12 +6,11 @@ import json
 import sys
 from pathlib import Path
 
-from ..bus.config import add_bus_arguments, bus_config_from_args
+from ..bus.args import add_bus_arguments, bus_config_from_args
 from ..errors import HilError
 from ..scenario import load_scenario
+from ..verdict import EXIT_VERDICT as VERDICT_FAILED  # an expected reaction did not happen
 from . import add_parser
-
-VERDICT_FAILED = 3  # the exit status when an expected reaction did not happen
 
 
 def add_subparser(subparsers) -> None:
@@ -69,10 +68,10 @@ def run(args) -> int:
         return 0
     bus = bus_config_from_args(args)
     print(f"hil faults: {len(chosen)} cases, {scenario.name}, faults from t = 2 s", file=sys.stderr)
-    base = baselines(scenario, args.scenario, bus)
+    base = baselines(scenario, args.scenario, bus, dbc=args.dbc)
     rows = []
     for i, case in enumerate(chosen, 1):
-        row = run_case(case, scenario, args.scenario, bus, base)
+        row = run_case(case, scenario, args.scenario, bus, base, args.dbc)
         rows.append(row)
         print(f"[{i}/{len(chosen)}] {case.name}: {'ok' if row['ok'] else 'FAILED'}: {row['happened']}",
               file=sys.stderr)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..bus.config import add_bus_arguments
+from ..bus.args import add_bus_arguments
 from ..errors import HilError
 from ..nodes.plant import PlantNode, PlantNodeConfig
 from ..nodes.runner import add_node_arguments, common_config, run_node
@@ -32,7 +32,7 @@ def add_subparser(subparsers) -> None:
                     "firmware on real hardware.")
     add_scenario_argument(p)
     add_bus_arguments(p)
-    add_node_arguments(p)
+    add_node_arguments(p, "plant")
     p.add_argument("--watchdog-periods", type=at_least_one, default=4, metavar="N",
                    help="close the valve (0 V) after N control periods without a valid command (default 4)")
     add_timing_arguments(p)

@@ -7,6 +7,7 @@ from pathlib import Path
 from ..metrics import compute_metrics, format_table
 from ..report import record_from_recording
 from ..scenario import load_scenario
+from ..verdict import TRACKING, add_verdict_arguments, conclude, parse_checks, tracking_figures
 from . import add_parser
 
 
@@ -20,10 +21,12 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--export", type=Path, metavar="RUN.csv", help="write the run record as CSV")
     p.add_argument("--scenario", default="paper-constant", metavar="NAME|PATH.toml",
                    help="the scenario of the run, for x_d and its period (default paper-constant)")
+    add_verdict_arguments(p, TRACKING)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    checks = parse_checks(args, TRACKING)
     trajectory = load_scenario(args.scenario).trajectory()
     period = trajectory.period_s
     record = record_from_recording(args.recording, trajectory)
@@ -34,5 +37,6 @@ def run(args) -> int:
             print(f"wrote {path}")
     if args.export:
         print(f"wrote {record.write_csv(args.export)}")
-    print(format_table([compute_metrics(record, period)]))
-    return 0
+    metrics = compute_metrics(record, period, label=args.recording.stem)
+    print(format_table([metrics]))
+    return conclude(args, checks, {metrics.label: tracking_figures(metrics)})

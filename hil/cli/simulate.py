@@ -11,6 +11,7 @@ from ..scenario import load_scenario
 from ..simulate import run_in_process, run_label
 from ..telemetry import add_telemetry_arguments, telemetry_from_args
 from ..telemetry.blueprint import CONTROLLER, CONTROLLER_MAIN, PLANT, PLANT_PHYSICS
+from ..verdict import TRACKING, add_verdict_arguments, conclude, parse_checks, tracking_figures
 from . import add_parser
 from .common import Progress, add_law_argument, add_scenario_argument, numbered_path
 
@@ -25,7 +26,8 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--export", type=Path, metavar="RUN.csv",
                    help="write one row per control step (t, x, x_d, u, d_hat, d, ...)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write the paper's four panels as PNG")
-    add_telemetry_arguments(p, ab=False)  # an unpaced run has no loop work to compare
+    add_telemetry_arguments(p, ab=False, default_off=True)  # an unpaced run has no loop work to compare
+    add_verdict_arguments(p, TRACKING)
     p.set_defaults(func=run)
 
 
@@ -44,6 +46,7 @@ def _telemetry_hook(tel):
 
 
 def run(args: argparse.Namespace) -> int:
+    checks = parse_checks(args, TRACKING)  # a check that cannot be made fails before any run
     scenarios = [load_scenario(ref) for ref in (args.scenario or ["paper-constant"])]
     laws = list(dict.fromkeys(args.law)) if args.law else [None]  # None: the scenario's own law
     runs = len(scenarios) * len(laws)
@@ -81,4 +84,4 @@ def run(args: argparse.Namespace) -> int:
             for path in write_plots(records, args.plots, name=scenario.name):
                 print(f"wrote {path}")
     print(format_table(results))
-    return 0
+    return conclude(args, checks, {m.label: tracking_figures(m) for m in results})

@@ -239,6 +239,14 @@ class ControllerNode(TimingModels, NodeBase):
                 "DeadlineMisses": min(self.overruns + self.skipped_periods, 0xFFFF),
                 "RejectedFrames": min(self.port.codec.stats.rejected, 0xFFFF)}
 
+    def status_text(self) -> str:
+        """One line for the terminal (hil.nodes.status)."""
+        age = self.sample_age
+        p50, p99 = age.percentile(50), age.percentile(99)
+        return (f"controller {self.app.state:8s} t {self.t_ref:7.2f} s  sample age p50/p99 {_us(p50)}/{_us(p99)} us  "
+                f"stale periods {self.stale_periods}  fail-safes {self.app.stale_events}  "
+                f"plausibility faults {self.app.plausibility_events}")
+
     def _done(self, t_ref: float) -> bool:
         return t_ref > (self.n_steps - 0.5) * self.T
 
@@ -305,3 +313,7 @@ class ControllerNode(TimingModels, NodeBase):
             "own_stalls_s": [(t, n) for t, n, own in self.skips if own],
             "plant_state": self.plant_state,
         }
+
+
+def _us(seconds: float | None) -> str:
+    return "-" if seconds is None else f"{seconds * 1e6:.0f}"

@@ -141,6 +141,15 @@ class PlantNode(NodeBase):
         """Take in everything already received, without waiting."""
         self.port.drain(self._handle)
 
+    def status_text(self) -> str:
+        """One line for the terminal (hil.nodes.status)."""
+        t, lat = self.timing, self.timing.latency
+        periods = max(1, t.control_periods)
+        p50, p99 = lat.percentile(50), lat.percentile(99)
+        return (f"plant {self.state:8s} t {self.plant.t:7.2f} s  latency p50/p99 {_us(p50)}/{_us(p99)} us  "
+                f"misses {t.deadline_misses} ({100 * t.deadline_misses / periods:.2f} %)  "
+                f"watchdog trips {len(self.watchdog.trips)}")
+
     def _publish_sensors(self) -> int | None:
         x, v, a = self.plant.sensors() if self._sensors is None else self._reading
         sent = self.clock()
@@ -270,6 +279,9 @@ class PlantNode(NodeBase):
             self.work.add(work)
             if ab is not None:
                 ab.worked(instant * h, work)
+        if self.timing.commands == 0 and self.controller_state is None:
+            raise NodeFailure(f"never heard a controller: no ValveCommand and no ControllerHeartbeat in "
+                              f"{self.plant.t:g} s on this bus (is one running, on the same bus and port?)")
 
     def _run_lockstep(self) -> None:
         cfg, clock = self.cfg, self.clock
@@ -344,3 +356,7 @@ class PlantNode(NodeBase):
             "watchdog_recoveries": self.watchdog.recoveries,
             "controller_state": self.controller_state,
         }
+
+
+def _us(seconds: float | None) -> str:
+    return "-" if seconds is None else f"{seconds * 1e6:.0f}"

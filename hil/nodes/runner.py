@@ -25,8 +25,9 @@ except ImportError:  # pragma: no cover - Windows
     resource = None
 
 from ..argtypes import milliseconds, positive_float
+from ..bus.args import bus_config_from_args
 from ..bus.codec import Codec
-from ..bus.config import bus_config_from_args, open_bus
+from ..bus.config import open_bus
 from ..bus.faults import FaultSpec, FaultyBus, parse_fault
 from ..errors import HilError, NodeFailure
 from ..telemetry import check_ab_mode, telemetry_from_args
@@ -148,7 +149,7 @@ def run_node(kind: str, args, make_node) -> int:
         install_stop_handlers()
         if args.parent_pid:
             _watch_parent(args.parent_pid)
-        codec = Codec(kind.capitalize())
+        codec = Codec(kind.capitalize(), dbc_path=getattr(args, "dbc", None))
         faults = node_faults(kind, getattr(args, "fault", None) or [], codec)  # refused before the bus opens
         bus = open_bus(args.bus_config, allow_network=args.allow_network)
         if faults:
@@ -159,14 +160,13 @@ def run_node(kind: str, args, make_node) -> int:
         return 130
     port = BusPort(bus, codec)
     status, error = 0, None
-    node = None
+    node = status_line = None
     try:
         node = make_node(port, telemetry)
         if faults:
             bus.sim_time = lambda: node.sim_time
         # What start-up made (modules, the DBC, the node) lives to the end: collect once and freeze
-        # it, so that the collections during the run walk only what the run makes (gen-1 pauses
-        # of 1.4-2.6 ms before, 0.2-0.3 ms after, measured here).
+        # it, so that the collections during the run walk only what the run makes, and stay short.
         gc.collect()
         gc.freeze()
         if args.realtime_priority:
@@ -175,12 +175,18 @@ def run_node(kind: str, args, make_node) -> int:
             pin_loop(args.cpu)
         if args.sync_stdin:
             node.cfg = type(node.cfg)(**{**node.cfg.__dict__, "start_at": _read_start()})
+        elif sys.stderr.isatty():  # run alone, on a terminal: a live status line
+            from .status import StatusLine
+
+            status_line = StatusLine(node, sys.stderr).start()
         node.run()
     except StopRequested as exc:
         status, error = 130, f"stopped by {exc}"
     except NodeFailure as exc:
         status, error = 1, str(exc)
     finally:
+        if status_line is not None:
+            status_line.stop()
         port.close()
         threads_cpu = thread_cpu_s()  # before close: the telemetry threads are still there
         telemetry.close()
@@ -200,17 +206,32 @@ def run_node(kind: str, args, make_node) -> int:
             if getattr(args, "export", None) is not None:
                 node.write_export(args.export)
                 print(f"wrote {args.export}", file=sys.stderr)
+    if node is not None and not args.sync_stdin:  # run alone: the summary hil demo gives of this node
+        from ..summary import node_summary
+
+        print(node_summary(kind, report, status))
     if error and status == 1:
         raise NodeFailure(f"{kind}: {error}")
     if error:
         print(f"{kind}: {error}", file=sys.stderr)
+    if status == 0 and node is not None and getattr(args, "checks", None) is not None:
+        from ..verdict import conclude, controller_figures, timing_figures
+
+        figures = controller_figures(report) if kind == "controller" else timing_figures(report, None)
+        status = conclude(args, args.checks, {kind: figures})
     return status
 
 
-def add_node_arguments(p) -> None:
-    p.add_argument("--lockstep", action="store_true",
-                   help="the plant sends a sample per control period and waits, by counter, for its command "
-                        "before integrating on (deterministic, as fast as the bus allows)")
+LOCKSTEP_HELP = {
+    "plant": "send a sample per control period and wait, by counter, for the command answering it before "
+             "integrating on (deterministic, as fast as the bus allows)",
+    "controller": "answer every sensor sample as it comes, at its control period's reference time, with no "
+                  "clock of its own (for a lockstep plant)",
+}
+
+
+def add_node_arguments(p, kind: str) -> None:
+    p.add_argument("--lockstep", action="store_true", help=LOCKSTEP_HELP[kind])
     p.add_argument("--realtime-priority", action="store_true",
                    help="try SCHED_FIFO for the loop (when permitted; never required)")
     p.add_argument("--cpu", type=int, default=None, metavar="N",
@@ -232,7 +253,7 @@ def add_node_arguments(p) -> None:
     p.add_argument("--fault", action="append", metavar="SPEC",
                    help="inject a fault into the frames this node sends, repeatable: KIND:TARGET[:K=V,...][@T0-T1], "
                         "e.g. drop:ValveCommand:p=0.5@2-3 or stuck:Position@4 (kinds in hil/bus/faults.py and the "
-                        "README)")
+                        "docs/faults.md)")
     p.add_argument("--report", type=Path, metavar="PATH.json", help="write the node's summary here at exit")
     p.add_argument("--record", type=Path, metavar="PATH.npz", help="write the node's per-step record here at exit")
     # Internal: `hil demo` and the tests start a node when they choose (a start time, or "now") and

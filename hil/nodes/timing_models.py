@@ -145,8 +145,8 @@ class TimingModels:
                 decoded = port.poll(0.0)
                 if decoded is EMPTY:
                     # The frame's sender may be waiting for this very CPU (a woken task does not
-                    # preempt a spinning one at once): measured here without the yield, the plant
-                    # woke up to 1.9 ms late, held until this wait gave up.
+                    # preempt a spinning one at once): yield it, or the plant stays held until
+                    # this wait gives up (docs/benchmarks.md).
                     os.sched_yield()
                 if decoded is EMPTY and warm is not None and expected - now > 2.0 * cost + 20e-6:
                     warm()

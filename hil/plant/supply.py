@@ -1,7 +1,7 @@
 """Supply-pressure profiles P_s(t).
 
-A profile is any callable ``t -> P_s`` in Pa. The two the paper uses are provided; a new one only
-needs to be a callable and an entry in :data:`PROFILES` to be selectable from a scenario file.
+A profile is any callable ``t -> P_s`` in Pa. The two the paper uses are provided; a scenario
+chooses one (:meth:`hil.scenario.Scenario.supply_profile`).
 """
 
 from __future__ import annotations
@@ -28,6 +28,3 @@ class SinusoidalSupply:
 
     def __call__(self, t: float) -> float:
         return self.pressure_pa * (1.0 + self.amplitude * math.sin(self.angular_frequency_rad_s * t))
-
-
-PROFILES = {"constant": ConstantSupply, "sinusoidal": SinusoidalSupply}

@@ -16,22 +16,16 @@ A parent that starts several processes (``hil demo``) makes them log into one re
         ...wait for the children...
     # leaving the block merges part files into the save= file and stops servers
 
-See :mod:`hil.telemetry.sinks` for the sink kinds and :mod:`hil.telemetry.recorder` for how each
-kind gets two processes into one recording.
+See :mod:`hil.telemetry.sinks` for the sink kinds and :mod:`hil.telemetry.session` for how each
+kind gets two processes into one recording. The hot path is in :mod:`hil.telemetry.groups`, the
+thread that sends to Rerun in :mod:`hil.telemetry.flusher`.
 """
 
 from .blueprint import APP_ID, CONTROLLER, CONTROLLER_SIGNALS, PLANT, PLANT_SIGNALS, default_blueprint, entity
+from .groups import Group, NullGroup, NullTelemetry
+from .merge import merge_recordings
 from .reader import Recording, read_recording
-from .recorder import (
-    Group,
-    NullGroup,
-    NullTelemetry,
-    Telemetry,
-    TelemetrySession,
-    merge_recordings,
-    open_telemetry,
-    telemetry_from_args,
-)
+from .session import TelemetrySession
 from .sinks import (
     SinkSpec,
     add_telemetry_arguments,
@@ -41,6 +35,8 @@ from .sinks import (
     resolve_sink_specs,
     telemetry_options,
 )
+from .streams import open_telemetry, telemetry_from_args
+from .telemetry import Telemetry
 
 __all__ = [
     "APP_ID",

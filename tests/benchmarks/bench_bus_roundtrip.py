@@ -24,12 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 import can  # noqa: E402
 
-from hil.bus.config import (  # noqa: E402
-    add_bus_arguments,
-    bus_config_from_args,
-    open_bus,
-    with_fresh_port,
-)
+from hil.bus.args import add_bus_arguments, bus_config_from_args  # noqa: E402
+from hil.bus.config import open_bus, with_fresh_port  # noqa: E402
 from hil.errors import HilError  # noqa: E402
 from hil.timing import Pacer, TimingStats, try_realtime_priority  # noqa: E402
 

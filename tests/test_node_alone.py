@@ -1,0 +1,51 @@
+"""A node run alone, as on real hardware: it talks to the person running it (a live status line
+on a terminal, the summary at exit) and a plant that never heard a controller says so and fails."""
+
+from __future__ import annotations
+
+import os
+import pty
+import subprocess
+import sys
+
+import pytest
+from helpers_hil import RERUN_OFF, bus_args, fresh_port
+
+pytestmark = pytest.mark.bus
+
+
+def test_a_plant_alone_shows_its_status_and_fails_without_a_controller(tmp_path):
+    main, tty = pty.openpty()  # stderr is a terminal: the status line is drawn
+    try:
+        proc = subprocess.run([sys.executable, "-m", "hil", "plant", "--duration", "1.5", *bus_args(fresh_port()),
+                               *RERUN_OFF], stdout=subprocess.PIPE, stderr=tty, text=True, timeout=60,
+                              env={**os.environ, "CI": "1"})
+        os.close(tty)
+        tty = -1
+        err = b""
+        while True:
+            try:
+                chunk = os.read(main, 65536)
+            except OSError:
+                break
+            if not chunk:
+                break
+            err += chunk
+    finally:
+        if tty >= 0:
+            os.close(tty)
+        os.close(main)
+    text = err.decode(errors="replace")
+    assert proc.returncode == 1
+    assert "error: plant: never heard a controller: no ValveCommand and no ControllerHeartbeat in 1.5 s" in text
+    assert "\rplant Booting" in text and "latency p50/p99" in text and "rx" in text  # the live line
+    assert proc.stdout.startswith("hil plant: realtime, state Stopped, exit 1")  # the summary at exit
+    assert "deadline misses:" in proc.stdout
+
+
+def test_a_node_started_by_a_parent_prints_no_summary(tmp_path):
+    # under hil demo (--sync-stdin) the parent prints the summary; the node's stdout stays the handshake's
+    r = subprocess.run([sys.executable, "-m", "hil", "demo", "--lockstep", "--duration", "1", *RERUN_OFF],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "hil plant:" not in r.stdout and "hil controller:" not in r.stdout and r.stdout.startswith("hil demo:")

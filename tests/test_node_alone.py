@@ -49,3 +49,36 @@ def test_a_node_started_by_a_parent_prints_no_summary(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "hil plant:" not in r.stdout and "hil controller:" not in r.stdout and r.stdout.startswith("hil demo:")
+
+
+def _run_on_a_terminal(args) -> tuple[int, str]:
+    """Run `hil ARGS` with stderr on a pseudo-terminal of 100 columns; (exit status, stderr)."""
+    import fcntl
+    import struct
+    import termios
+
+    main, tty = pty.openpty()
+    fcntl.ioctl(tty, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
+    proc = subprocess.Popen([sys.executable, "-m", "hil", *args], stdout=subprocess.DEVNULL, stderr=tty,
+                            env={**os.environ, "CI": "1"})
+    os.close(tty)
+    err = b""
+    try:
+        while True:
+            try:
+                chunk = os.read(main, 65536)
+            except OSError:
+                break
+            if not chunk:
+                break
+            err += chunk
+    finally:
+        os.close(main)
+    return proc.wait(timeout=60), err.decode(errors="replace")
+
+
+def test_hil_demo_shows_its_progress_on_a_terminal():
+    status, err = _run_on_a_terminal(["demo", "--duration", "2", *RERUN_OFF])
+    assert status == 0, err
+    frames = [f for f in err.split("\r") if f.startswith("hil demo:")]
+    assert any("%|" in f for f in frames) and any("/2.0 s" in f for f in frames), err[-500:]

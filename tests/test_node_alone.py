@@ -3,10 +3,13 @@ on a terminal, the summary at exit) and a plant that never heard a controller sa
 
 from __future__ import annotations
 
+import fcntl
 import os
 import pty
+import struct
 import subprocess
 import sys
+import termios
 
 import pytest
 from helpers_hil import RERUN_OFF, bus_args, fresh_port
@@ -15,32 +18,13 @@ pytestmark = pytest.mark.bus
 
 
 def test_a_plant_alone_shows_its_status_and_fails_without_a_controller(tmp_path):
-    main, tty = pty.openpty()  # stderr is a terminal: the status line is drawn
-    try:
-        proc = subprocess.run([sys.executable, "-m", "hil", "plant", "--duration", "1.5", *bus_args(fresh_port()),
-                               *RERUN_OFF], stdout=subprocess.PIPE, stderr=tty, text=True, timeout=60,
-                              env={**os.environ, "CI": "1"})
-        os.close(tty)
-        tty = -1
-        err = b""
-        while True:
-            try:
-                chunk = os.read(main, 65536)
-            except OSError:
-                break
-            if not chunk:
-                break
-            err += chunk
-    finally:
-        if tty >= 0:
-            os.close(tty)
-        os.close(main)
-    text = err.decode(errors="replace")
-    assert proc.returncode == 1
+    # stderr is a terminal: the status line is drawn
+    status, text, stdout = _run_on_a_terminal(["plant", "--duration", "1.5", *bus_args(fresh_port()), *RERUN_OFF])
+    assert status == 1
     assert "error: plant: never heard a controller: no ValveCommand and no ControllerHeartbeat in 1.5 s" in text
     assert "\rplant Booting" in text and "latency p50/p99" in text and "rx" in text  # the live line
-    assert proc.stdout.startswith("hil plant: realtime, state Stopped, exit 1")  # the summary at exit
-    assert "deadline misses:" in proc.stdout
+    assert stdout.startswith("hil plant: realtime, state Stopped, exit 1")  # the summary at exit
+    assert "deadline misses:" in stdout
 
 
 def test_a_node_started_by_a_parent_prints_no_summary(tmp_path):
@@ -51,15 +35,11 @@ def test_a_node_started_by_a_parent_prints_no_summary(tmp_path):
     assert "hil plant:" not in r.stdout and "hil controller:" not in r.stdout and r.stdout.startswith("hil demo:")
 
 
-def _run_on_a_terminal(args) -> tuple[int, str]:
-    """Run `hil ARGS` with stderr on a pseudo-terminal of 100 columns; (exit status, stderr)."""
-    import fcntl
-    import struct
-    import termios
-
+def _run_on_a_terminal(args) -> tuple[int, str, str]:
+    """Run `hil ARGS` with stderr on a pseudo-terminal of 100 columns; (exit status, stderr, stdout)."""
     main, tty = pty.openpty()
     fcntl.ioctl(tty, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
-    proc = subprocess.Popen([sys.executable, "-m", "hil", *args], stdout=subprocess.DEVNULL, stderr=tty,
+    proc = subprocess.Popen([sys.executable, "-m", "hil", *args], stdout=subprocess.PIPE, stderr=tty, text=True,
                             env={**os.environ, "CI": "1"})
     os.close(tty)
     err = b""
@@ -74,11 +54,12 @@ def _run_on_a_terminal(args) -> tuple[int, str]:
             err += chunk
     finally:
         os.close(main)
-    return proc.wait(timeout=60), err.decode(errors="replace")
+    stdout = proc.stdout.read()
+    return proc.wait(timeout=60), err.decode(errors="replace"), stdout
 
 
 def test_hil_demo_shows_its_progress_on_a_terminal():
-    status, err = _run_on_a_terminal(["demo", "--duration", "2", *RERUN_OFF])
+    status, err, _ = _run_on_a_terminal(["demo", "--duration", "2", *RERUN_OFF])
     assert status == 0, err
     frames = [f for f in err.split("\r") if f.startswith("hil demo:")]
     assert any("%|" in f for f in frames) and any("/2.0 s" in f for f in frames), err[-500:]

@@ -27,21 +27,10 @@ from .layout import (
     HIST_BINS,
     HIST_HI,
     HIST_LO,
-    M_DIVERGED,
-    M_DIVERGED_AT,
-    M_MAX_1,
-    M_MAX_2,
-    M_N_1,
-    M_N_2,
-    M_NSAT,
-    M_ROWS,
-    M_SUM2_1,
-    M_SUM2_2,
-    M_UMAX,
-    M_UMIN,
     NCOLS,
     NMETRICS,
     TRACE_COLUMNS,
+    Metric,
     group_key,
     row,
 )
@@ -156,24 +145,24 @@ def median_from_hist(counts: np.ndarray) -> float:
 
 def metrics_of(m: np.ndarray, hist: np.ndarray) -> dict:
     """The metrics of one run from its accumulators (the names of hil.metrics, as the sweep writes them)."""
-    diverged = bool(m[M_DIVERGED])
+    diverged = bool(m[Metric.DIVERGED])
     nan = math.nan
 
     def rms(s, n):
         return math.sqrt(s / n) if n and not diverged else nan
 
-    rows = m[M_ROWS]
+    rows = m[Metric.ROWS]
     return {
-        "rms_1st_m": rms(m[M_SUM2_1], m[M_N_1]),
-        "max_1st_m": m[M_MAX_1] if m[M_N_1] and not diverged else nan,
-        "rms_2nd_m": rms(m[M_SUM2_2], m[M_N_2]),
-        "max_2nd_m": m[M_MAX_2] if m[M_N_2] and not diverged else nan,
-        "u_min_v": m[M_UMIN] if rows and not diverged else nan,
-        "u_max_v": m[M_UMAX] if rows and not diverged else nan,
-        "saturated_fraction": m[M_NSAT] / rows if rows and not diverged else nan,
+        "rms_1st_m": rms(m[Metric.SUM2_1], m[Metric.N_1]),
+        "max_1st_m": m[Metric.MAX_1] if m[Metric.N_1] and not diverged else nan,
+        "rms_2nd_m": rms(m[Metric.SUM2_2], m[Metric.N_2]),
+        "max_2nd_m": m[Metric.MAX_2] if m[Metric.N_2] and not diverged else nan,
+        "u_min_v": m[Metric.UMIN] if rows and not diverged else nan,
+        "u_max_v": m[Metric.UMAX] if rows and not diverged else nan,
+        "saturated_fraction": m[Metric.NSAT] / rows if rows and not diverged else nan,
         "dhat_error_median_v": median_from_hist(hist) if not diverged else nan,
         "diverged": diverged,
-        "diverged_at_s": m[M_DIVERGED_AT] if diverged else nan,
+        "diverged_at_s": m[Metric.DIVERGED_AT] if diverged else nan,
     }
 
 
@@ -195,7 +184,7 @@ def collect(n_runs: int, results: Sequence[ChunkResult], labels: Sequence[str] |
             metrics[i] = metrics_of(res.metrics[j], res.hist[j])
             slot = res.slots[j]
             if slot >= 0:
-                done = int(res.metrics[j, M_ROWS])  # a diverged run's trace ends where it stopped
+                done = int(res.metrics[j, Metric.ROWS])  # a diverged run's trace ends where it stopped
                 cols = {name: res.traces[slot, :done, c].copy() for c, name in enumerate(TRACE_COLUMNS)}
                 traces[int(i)] = RunRecord(cols, label=labels[i] if labels is not None else f"run {i}")
     return BatchResult(metrics, traces)  # type: ignore[arg-type]

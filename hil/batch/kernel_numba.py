@@ -24,19 +24,8 @@ from .layout import (
     HIST_BINS,
     HIST_HI,
     HIST_LO,
-    M_DIVERGED,
-    M_DIVERGED_AT,
-    M_MAX_1,
-    M_MAX_2,
-    M_N_1,
-    M_N_2,
-    M_NSAT,
-    M_ROWS,
-    M_SUM2_1,
-    M_SUM2_2,
-    M_UMAX,
-    M_UMIN,
     Col,
+    Metric,
 )
 
 _jit = numba.njit(cache=True)
@@ -146,12 +135,12 @@ def _run_one(p, cen, seed, dt, substeps, n_control, control_dt, slot, traces, m,
         true[0], true[1], true[2] = x, v, a
         lagged[:] = true
         _read_sensors(p, seed, 0, true, lagged, reading)
-    m[M_UMIN], m[M_UMAX] = np.inf, -np.inf
+    m[Metric.UMIN], m[Metric.UMAX] = np.inf, -np.inf
     for k in range(n_control):
         t = k * control_dt
         if not (abs(x) < DIVERGED_X_M and abs(v) < DIVERGED_X_M * 1e3 and abs(pl) < 1e12):
-            m[M_DIVERGED] = 1.0
-            m[M_DIVERGED_AT] = t
+            m[Metric.DIVERGED] = 1.0
+            m[Metric.DIVERGED_AT] = t
             return
         a = (area * pl - damping * v - stiffness * x) * inv_m
         if sine:
@@ -196,20 +185,20 @@ def _run_one(p, cen, seed, dt, substeps, n_control, control_dt, slot, traces, m,
             tr[0], tr[1], tr[2], tr[3], tr[4], tr[5] = t, x, xd, u, d_hat, d
             tr[6], tr[7], tr[8], tr[9], tr[10], tr[11] = u_hat, e, v, a, _supply(p, t), pl
         if t < period:
-            m[M_SUM2_1] += err * err
-            m[M_N_1] += 1.0
-            m[M_MAX_1] = max(m[M_MAX_1], abs(err))
+            m[Metric.SUM2_1] += err * err
+            m[Metric.N_1] += 1.0
+            m[Metric.MAX_1] = max(m[Metric.MAX_1], abs(err))
         elif t < 2.0 * period:
-            m[M_SUM2_2] += err * err
-            m[M_N_2] += 1.0
-            m[M_MAX_2] = max(m[M_MAX_2], abs(err))
+            m[Metric.SUM2_2] += err * err
+            m[Metric.N_2] += 1.0
+            m[Metric.MAX_2] = max(m[Metric.MAX_2], abs(err))
             if abs(u) > ESTIMATE_MIN_ABS_U_V:
                 hist[_hist_bin(abs(d_hat - d))] += 1
-        m[M_UMIN] = min(m[M_UMIN], u)
-        m[M_UMAX] = max(m[M_UMAX], u)
+        m[Metric.UMIN] = min(m[Metric.UMIN], u)
+        m[Metric.UMAX] = max(m[Metric.UMAX], u)
         if saturated:
-            m[M_NSAT] += 1.0
-        m[M_ROWS] += 1.0
+            m[Metric.NSAT] += 1.0
+        m[Metric.ROWS] += 1.0
         # the plant, u held over the control period
         g, sg = valve_flow(flow_gain, dl, dr, u)
         for jj in range(substeps):

@@ -16,19 +16,8 @@ from .layout import (
     HIST_BINS,
     HIST_HI,
     HIST_LO,
-    M_DIVERGED,
-    M_DIVERGED_AT,
-    M_MAX_1,
-    M_MAX_2,
-    M_N_1,
-    M_N_2,
-    M_NSAT,
-    M_ROWS,
-    M_SUM2_1,
-    M_SUM2_2,
-    M_UMAX,
-    M_UMIN,
     Col,
+    Metric,
 )
 
 
@@ -134,15 +123,15 @@ def run_group(table, centres, seeds, dt, substeps, n_control, control_dt, trace_
     rows = np.arange(n)
     traced = np.flatnonzero(trace_slot >= 0)
     h = 0.5 * dt
-    metrics[:, M_UMIN], metrics[:, M_UMAX] = np.inf, -np.inf
+    metrics[:, Metric.UMIN], metrics[:, Metric.UMAX] = np.inf, -np.inf
     log_lo, scale = math.log(HIST_LO), (HIST_BINS - 1) / (math.log(HIST_HI) - math.log(HIST_LO))
     reading = sensors.read(0, [x, v, accel(x, v, pl)]) if sensors is not None else None
     for k in range(n_control):
         t = k * control_dt
         bad = alive & ~((np.abs(x) < DIVERGED_X_M) & (np.abs(v) < DIVERGED_X_M * 1e3) & (np.abs(pl) < 1e12))
         if bad.any():
-            metrics[bad, M_DIVERGED] = 1.0
-            metrics[bad, M_DIVERGED_AT] = t
+            metrics[bad, Metric.DIVERGED] = 1.0
+            metrics[bad, Metric.DIVERGED_AT] = t
             alive &= ~bad
             # a diverged run stops: its state is frozen at a finite value so that it raises nothing
             x, v, pl = np.where(alive, x, 0.0), np.where(alive, v, 0.0), np.where(alive, pl, 0.0)
@@ -201,21 +190,21 @@ def run_group(table, centres, seeds, dt, substeps, n_control, control_dt, trace_
                 [np.broadcast_to(val, (n,))[sel] for val in (t, x, xd, u, d_hat, d, u_hat, e, v, a, supply(t), pl)])
         first = alive & (t < period)
         second = alive & ~(t < period) & (t < 2.0 * period)
-        metrics[first, M_SUM2_1] += err[first] ** 2
-        metrics[first, M_N_1] += 1.0
-        metrics[first, M_MAX_1] = np.maximum(metrics[first, M_MAX_1], np.abs(err[first]))
-        metrics[second, M_SUM2_2] += err[second] ** 2
-        metrics[second, M_N_2] += 1.0
-        metrics[second, M_MAX_2] = np.maximum(metrics[second, M_MAX_2], np.abs(err[second]))
+        metrics[first, Metric.SUM2_1] += err[first] ** 2
+        metrics[first, Metric.N_1] += 1.0
+        metrics[first, Metric.MAX_1] = np.maximum(metrics[first, Metric.MAX_1], np.abs(err[first]))
+        metrics[second, Metric.SUM2_2] += err[second] ** 2
+        metrics[second, Metric.N_2] += 1.0
+        metrics[second, Metric.MAX_2] = np.maximum(metrics[second, Metric.MAX_2], np.abs(err[second]))
         steady = second & (np.abs(u) > ESTIMATE_MIN_ABS_U_V)
         if steady.any():
             dev = np.abs(d_hat - d)[steady]
             b = np.where(dev < HIST_LO, 0, 1 + ((np.log(np.maximum(dev, HIST_LO)) - log_lo) * scale).astype(np.int64))
             np.add.at(hist, (np.flatnonzero(steady), np.minimum(b, HIST_BINS - 1)), 1)
-        metrics[alive, M_UMIN] = np.minimum(metrics[alive, M_UMIN], u[alive])
-        metrics[alive, M_UMAX] = np.maximum(metrics[alive, M_UMAX], u[alive])
-        metrics[:, M_NSAT] += saturated & alive
-        metrics[:, M_ROWS] += alive
+        metrics[alive, Metric.UMIN] = np.minimum(metrics[alive, Metric.UMIN], u[alive])
+        metrics[alive, Metric.UMAX] = np.maximum(metrics[alive, Metric.UMAX], u[alive])
+        metrics[:, Metric.NSAT] += saturated & alive
+        metrics[:, Metric.ROWS] += alive
         # the plant
         opening = u - d
         g, sg = p[Col.flow_gain] * opening, _sign(opening)

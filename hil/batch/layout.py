@@ -41,9 +41,10 @@ NCOLS = len(_NAMES)
 LAW_CODE = {name: i for i, name in enumerate(LAW_NAMES)}  # fuzzy 0, nocomp 1, inverse 2, pid 3
 
 # metrics accumulated per run
-(M_SUM2_1, M_N_1, M_MAX_1, M_SUM2_2, M_N_2, M_MAX_2, M_UMIN, M_UMAX, M_NSAT, M_ROWS, M_DIVERGED,
- M_DIVERGED_AT) = range(12)
-NMETRICS = 12
+#: the column of each accumulator in a run's metrics row (an IntEnum: a constant in the kernels)
+Metric = IntEnum("Metric", ("SUM2_1", "N_1", "MAX_1", "SUM2_2", "N_2", "MAX_2", "UMIN", "UMAX", "NSAT", "ROWS",
+                            "DIVERGED", "DIVERGED_AT"), start=0)
+NMETRICS = len(Metric)
 # |d_hat - d| where |u| > 1.5 V in the second period, as a log histogram (median within 1 %)
 HIST_BINS = 1024
 HIST_LO, HIST_HI = 1e-7, 10.0  # V; bin 0 holds [0, HIST_LO): reported as 0

@@ -39,11 +39,12 @@ def numbered_path(path: Path, label: str, several: bool) -> Path:
 
 
 class Progress:
-    """A progress bar on stderr for long runs, only when stderr is a terminal."""
+    """A percentage bar on stderr for long runs, only when stderr is a terminal and ``enabled``;
+    call it with (done, total)."""
 
-    def __init__(self, desc: str, total_s: float, min_total_s: float = 20.0) -> None:
+    def __init__(self, desc: str, enabled: bool = True) -> None:
         self._bar = None
-        if sys.stderr.isatty() and total_s >= min_total_s:
+        if sys.stderr.isatty() and enabled:
             from tqdm import tqdm
 
             self._bar = tqdm(total=100, desc=desc, unit="%", leave=False,

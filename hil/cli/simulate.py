@@ -61,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
         records = []
         for law in laws:
             label = run_label(scenario, law or scenario.spec.controller.law)
-            progress = Progress(label, args.duration or scenario.spec.run.duration_s)
+            # a bar only for runs long enough to wait for
+            progress = Progress(label, enabled=(args.duration or scenario.spec.run.duration_s) >= 20.0)
             try:
                 record = run_in_process(scenario, args.duration, law=law, progress=progress,
                                         on_step=_telemetry_hook(tel) if tel is not None else None)

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from . import add_parser
-from .common import at_least_one, positive_float
+from .common import Progress, at_least_one, positive_float
 
 
 def add_subparser(subparsers) -> None:
@@ -56,13 +55,12 @@ def run(args: argparse.Namespace) -> int:
             from ..sweep.cluster import local_processes
 
             map_chunks = local_processes(args.workers)
-        bar = _progress_bar(spec)
+        bar = Progress(spec.name)
         try:
             outcome = run_sweep(spec, engine=args.engine, spec_rms_m=args.spec_rms * 1e-3, map_chunks=map_chunks,
                                 progress=bar, chunk_size=args.chunk)
         finally:
-            if bar is not None:
-                bar.close()
+            bar.close()
     finally:
         if cluster is not None:
             cluster.close()
@@ -77,22 +75,3 @@ def run(args: argparse.Namespace) -> int:
     print(f"{spec.name}: {n} runs x {len(spec.laws)} laws; {outcome.result.diverged} diverged")
     print(format_summary(outcome.summary))
     return 0
-
-
-class _Bar:
-    def __init__(self, total_desc: str) -> None:
-        from tqdm import tqdm
-
-        self._bar = tqdm(desc=total_desc, unit="run", leave=False)
-
-    def __call__(self, done: int, total: int) -> None:
-        self._bar.total = total
-        self._bar.n = done
-        self._bar.refresh()
-
-    def close(self) -> None:
-        self._bar.close()
-
-
-def _progress_bar(spec):
-    return _Bar(spec.name) if sys.stderr.isatty() else None

@@ -42,9 +42,6 @@ def format_summary(res, opts) -> str:
     if c is not None:
         out += controller_lines(c)
     out += fault_lines(res)
-    ab = format_ab(res.reports)
-    if ab:
-        out.append(ab)
     if res.can_log is not None:
         out.append(f"CAN log: {res.can_log_frames} frames written to {res.can_log}")
     out.append(f"wall time {res.wall_time_s:.1f} s")
@@ -91,33 +88,6 @@ def plant_lines(p: dict) -> list[str]:
         out.append(f"plant watchdog: {len(trips) - 3} more trips, the last at t = {trips[-1]['t']:.4f} s; "
                    f"{p['watchdog_recoveries']} recoveries in all")
     return out
-
-
-def format_ab(reports: dict) -> str | None:
-    """The ``--rerun-ab`` comparison: loop work and deadline misses with telemetry on and off."""
-    p, c = reports.get("plant") or {}, reports.get("controller") or {}
-    ab = p.get("telemetry_ab") or c.get("telemetry_ab")
-    if not ab:
-        return None
-    out = [f"telemetry on against off, in alternate windows of {ab['period_s']:g} s "
-           f"(the first {ab['settle_s']:g} s of each not counted):"]
-    for kind, rep in (("plant", p), ("controller", c)):
-        split = rep.get("telemetry_ab")
-        if not split or not split["on"]["steps"] or not split["off"]["steps"]:
-            continue
-        on, off = split["on"]["work_s"], split["off"]["work_s"]
-        out.append(f"  {kind} work per step: p50 {_us(on, 'p50')} against {_us(off, 'p50')} "
-                   f"({100 * (on['p50'] / off['p50'] - 1):+.1f} %), mean {_us(on, 'mean')} against "
-                   f"{_us(off, 'mean')} ({100 * (on['mean'] / off['mean'] - 1):+.1f} %), "
-                   f"p99 {_us(on, 'p99')} against {_us(off, 'p99')}; {split['on']['steps']} and "
-                   f"{split['off']['steps']} steps")
-    split = p.get("telemetry_ab")
-    if split:
-        on, off = split["on"], split["off"]
-        out.append(f"  deadline misses: {on['deadline_misses']} of {on['control_periods']} periods with "
-                   f"telemetry ({on['deadline_misses_in_stalls']} in host stalls), {off['deadline_misses']} of "
-                   f"{off['control_periods']} without ({off['deadline_misses_in_stalls']} in host stalls)")
-    return "\n".join(out)
 
 
 def bus_table(nodes: dict[str, tuple[dict | None, int | None]]) -> list[str]:

@@ -13,7 +13,7 @@ from ..errors import HilError, NodeFailure
 from ..metrics import compute_metrics, format_table
 from ..scenario import load_scenario
 from ..summary import format_summary
-from ..telemetry import TelemetrySession, add_telemetry_arguments, check_ab_mode
+from ..telemetry import TelemetrySession, add_telemetry_arguments
 from ..verdict import TIMING, TRACKING, add_verdict_arguments, conclude, parse_checks, timing_figures, tracking_figures
 from . import add_parser
 from .common import add_law_argument, add_scenario_argument
@@ -126,7 +126,6 @@ def run(args) -> int:
     scenario = load_scenario(args.scenario)
     bus = bus_config_from_args(args)
     duration = args.duration or scenario.spec.run.duration_s
-    check_ab_mode(args)
     plant_timing_config(args)  # a refused combination fails before anything starts
     plant_args = ["--latency", repr(args.latency * 1e3), "--miss-tolerance", repr(args.miss_tolerance * 1e3)]
     if args.latency_budget is not None:
@@ -137,7 +136,7 @@ def run(args) -> int:
     controller_args += controller_faults
     if args.max_sample_age is not None:
         controller_args += ["--max-sample-age", repr(args.max_sample_age * 1e3)]
-    with TelemetrySession.for_parent(args.rerun, ab_period_s=args.rerun_ab) as session:
+    with TelemetrySession.for_parent(args.rerun) as session:
         opts = DemoOptions(scenario=scenario, scenario_ref=args.scenario, duration_s=duration, bus=bus,
                            allow_network=args.allow_network, lockstep=args.lockstep,
                            law=args.law, dbc=args.dbc, realtime_priority=args.realtime_priority,

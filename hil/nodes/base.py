@@ -12,8 +12,8 @@ from collections.abc import Callable
 
 from firmware_sim.app import BOOTING, STOPPED
 
-from ..telemetry.ab import ab_counter
 from ..timing import IdleWindow, Pacer, TimingStats, background_threads_idle
+from .observer import NO_OBSERVER, LoopObserver
 from .port import BusPort, CycleTimer, RateMeter
 
 START_LEAD_S = 0.05  # a node told to start "now" starts its clock this long after, to be ready
@@ -36,7 +36,7 @@ class NodeBase:
         self.state_changes: list[tuple[float, str]] = [(0.0, BOOTING)]
         self._reported_state = BOOTING
         self.rate = RateMeter(port, codec.bitrate)
-        self.ab = ab_counter(telemetry)  # --rerun-ab: loop figures for windows with and without telemetry
+        self.observer: LoopObserver = NO_OBSERVER  # a measurement tool's hook (hil.nodes.observer)
         self.work = TimingStats()  # real time: busy time of a loop step, waiting excluded
         self.pacer: Pacer | None = None
         self.idle: IdleWindow | None = None
@@ -113,7 +113,6 @@ class NodeBase:
             "rehearsals": pacer.warm_calls if pacer is not None else 0,
             "rehearsal_overruns": pacer.warm_overruns if pacer is not None else 0,
             "background_threads_idle": self.background_threads,
-            "telemetry_ab": self.ab.summary() if self.ab is not None else None,
             **self._report(),
             "bus": self.port.summary(),
         }

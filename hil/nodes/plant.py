@@ -90,7 +90,7 @@ class PlantNode(NodeBase):
         self.n_steps = int(round(cfg.duration_s / self.h))
         budget = cfg.latency_budget_s if cfg.latency_budget_s is not None else self.T
         self.timing = CommandTiming(self.T, cfg.miss_tolerance_s, budget,
-                                    on_miss=self.ab.missed if self.ab is not None else None)
+                                    on_miss=self._missed)
         self.watchdog = CommandWatchdog(cfg.watchdog_periods * self.T, self.h)
         self.state = BOOTING
         self.origin: float | None = None  # real time: clock time of sim time 0
@@ -218,9 +218,12 @@ class PlantNode(NodeBase):
             self._reading = self._sensors.read(plant.steps, plant.sensors())
         counter, sent = self._sample
         self._sample = (-1.0, math.nan)
-        if self.ab is not None and (plant.steps - 1) % self.ratio == 0:  # a control period began at t0
-            self.ab.period(t0)
+        if (plant.steps - 1) % self.ratio == 0:  # a control period began at t0
+            self.observer.period(t0)
         return (t0, x, v, a, valve.u, plant.d_applied, ps, pl, float(len(applied)), counter, sent)
+
+    def _missed(self, t: float, kind: str) -> None:
+        self.observer.missed(t, kind)
 
     def _record(self, row: tuple) -> None:
         self.rows.append(row)
@@ -253,7 +256,6 @@ class PlantNode(NodeBase):
         self.origin = self.cfg.start_at if self.cfg.start_at is not None else clock() + START_LEAD_S
         self._origin.append(0, (self.origin,))
         pacer = self._start_pacer(h, self.origin, self._rehearsal() if self.cfg.rehearse else None)
-        ab = self.ab
         while True:
             skipped = pacer.wait()
             woke = clock()
@@ -277,8 +279,7 @@ class PlantNode(NodeBase):
             self._periodic(woke)
             work = clock() - woke
             self.work.add(work)
-            if ab is not None:
-                ab.worked(instant * h, work)
+            self.observer.worked(instant * h, work)
         if self.timing.commands == 0 and self.controller_state is None:
             raise NodeFailure(f"never heard a controller: no ValveCommand and no ControllerHeartbeat in "
                               f"{self.plant.t:g} s on this bus (is one running, on the same bus and port?)")

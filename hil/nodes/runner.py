@@ -30,8 +30,9 @@ from ..bus.codec import Codec
 from ..bus.config import open_bus
 from ..bus.faults import FaultSpec, FaultyBus, parse_fault
 from ..errors import HilError, NodeFailure
-from ..telemetry import check_ab_mode, telemetry_from_args
+from ..telemetry import telemetry_from_args
 from ..timing import try_realtime_priority
+from .observer import observer_from_env
 from .port import BusPort, StopRequested, install_stop_handlers
 
 LOG = logging.getLogger(__name__)
@@ -81,32 +82,6 @@ def _write(path: Path | None, write) -> None:
         raise HilError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
-def thread_cpu_s() -> dict[str, float]:
-    """CPU seconds of each thread of this process, by name (Linux; empty elsewhere).
-
-    The main thread is ``loop``; Python threads go by their ``threading`` name (the telemetry
-    flusher is ``hil-telemetry-<node>``), native ones (Rerun's) by their kernel name. Threads of
-    one name are summed. Threads that have already ended are not listed.
-    """
-    task = Path("/proc/self/task")
-    if not task.is_dir():
-        return {}
-    names = {t.native_id: t.name for t in threading.enumerate()}
-    names[threading.main_thread().native_id] = "loop"
-    tick = os.sysconf("SC_CLK_TCK")
-    out: dict[str, float] = {}
-    for d in task.iterdir():
-        try:
-            stat = (d / "stat").read_text()
-            comm = (d / "comm").read_text().strip()
-        except OSError:  # the thread ended meanwhile
-            continue
-        fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) "; utime and stime are fields 14, 15
-        name = names.get(int(d.name), comm)
-        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
-    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
-
-
 def node_faults(kind: str, texts: list[str], codec: Codec) -> list[FaultSpec]:
     """The ``--fault`` specs this node applies; a clear error for one it cannot."""
     specs = []
@@ -142,7 +117,6 @@ def common_config(args, scenario) -> dict:
 def run_node(kind: str, args, make_node) -> int:
     """Run one node process; ``make_node(port, telemetry)`` builds it. Returns the exit status."""
     args.bus_config = bus_config_from_args(args)  # a refused or malformed bus fails before anything opens
-    check_ab_mode(args)
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     telemetry = telemetry_from_args(kind, args)
     try:
@@ -163,6 +137,7 @@ def run_node(kind: str, args, make_node) -> int:
     node = status_line = None
     try:
         node = make_node(port, telemetry)
+        node.observer = observer_from_env(kind, node, telemetry)
         if faults:
             bus.sim_time = lambda: node.sim_time
         # What start-up made (modules, the DBC, the node) lives to the end: collect once and freeze
@@ -188,7 +163,7 @@ def run_node(kind: str, args, make_node) -> int:
         if status_line is not None:
             status_line.stop()
         port.close()
-        threads_cpu = thread_cpu_s()  # before close: the telemetry threads are still there
+        observed = node.observer.finish() if node is not None else None  # telemetry still open
         telemetry.close()
         if node is not None:
             report = node.report()
@@ -198,7 +173,8 @@ def run_node(kind: str, args, make_node) -> int:
             if resource is not None:  # CPU of the whole process (loop, telemetry, Rerun's threads)
                 usage = resource.getrusage(resource.RUSAGE_SELF)
                 report["cpu_s"] = {"user": usage.ru_utime, "system": usage.ru_stime}
-            report["threads_cpu_s"] = threads_cpu
+            if observed is not None:
+                report["observer"] = observed
             report["faults"] = bus.stats() if faults else []
             _write(args.report, lambda p: p.write_text(json.dumps(report, indent=1)))
             record = node.record()

@@ -41,9 +41,8 @@ class TimingModels:
         self._control(t_ref, sample, woke)
         work = self.clock() - woke
         self.work.add(work)
-        if self.ab is not None:
-            self.ab.period(t_ref)
-            self.ab.worked(t_ref, work)
+        self.observer.period(t_ref)
+        self.observer.worked(t_ref, work)
         if self.clock() > next_due:
             self.overruns += 1
     def _run_realtime(self) -> None:

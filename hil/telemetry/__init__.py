@@ -29,7 +29,6 @@ from .session import TelemetrySession
 from .sinks import (
     SinkSpec,
     add_telemetry_arguments,
-    check_ab_mode,
     default_sink_specs,
     parse_sink_specs,
     resolve_sink_specs,
@@ -52,7 +51,6 @@ __all__ = [
     "Telemetry",
     "TelemetrySession",
     "add_telemetry_arguments",
-    "check_ab_mode",
     "default_blueprint",
     "default_sink_specs",
     "entity",

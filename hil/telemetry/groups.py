@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from ..timing import IdleWindow
-from .ab import ABWindows
 from .blueprint import APP_ID, entity
 
 _time_ns = time.time_ns
@@ -45,7 +44,7 @@ class NullTelemetry:
     """Same API as :class:`~hil.telemetry.telemetry.Telemetry`; logs nothing (``--rerun off``)."""
 
     enabled = False
-    ab: ABWindows | None = None
+    groups: tuple = ()
     recording_id: str | None = None
     app_id = APP_ID
 
@@ -135,6 +134,17 @@ class Group:
     def _appended(self) -> int:
         return self._taken + len(self._dq)
 
+    def keep_only(self, keep: Callable[[int], bool]) -> None:
+        """From now on buffer only the rows whose sim time (ns) ``keep`` accepts: for a measurement
+        tool that sets a loop with telemetry against the same loop without (see hil.nodes.observer)."""
+        push = self._push
+
+        def gated(row: tuple) -> None:
+            if keep(row[0]):
+                push(row)
+
+        self._push = gated
+
     def _close(self) -> None:
         self._push = _discard
 
@@ -144,21 +154,6 @@ class _WallClockGroup(Group):
 
     def append(self, sim_time_ns: int, values: Sequence[float]) -> None:
         self._push((sim_time_ns, values, _time_ns()))
-
-
-class _AlternatingGroup(Group):
-    """A group that appends only in the even windows of ``--rerun-ab`` (see :mod:`hil.telemetry.ab`)."""
-
-    __slots__ = ("_ab_period_ns",)
-
-    def __init__(self, node: str, signals: Sequence[str], max_rows: int, wall_clock: bool,
-                 windows: ABWindows) -> None:
-        super().__init__(node, signals, max_rows, wall_clock)
-        self._ab_period_ns = windows.period_ns
-
-    def append(self, sim_time_ns: int, values: Sequence[float]) -> None:
-        if not (sim_time_ns // self._ab_period_ns) & 1:
-            self._push((sim_time_ns, values, _time_ns()) if self.wall_clock else (sim_time_ns, values))
 
 
 def _discard(row: object) -> None:

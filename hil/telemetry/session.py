@@ -40,13 +40,12 @@ from typing import Any
 
 from ..errors import HilError
 from ..lazy import lazy_import
-from .ab import ABWindows
 from .blueprint import APP_ID, default_blueprint
 from .groups import NullTelemetry
 from .merge import merge_recordings
 from .sinks import DEFAULT_GRPC_PORT, SinkSpec
-from .streams import _new_stream, _no_ab_without_sink, _recording_name, _resolve, open_telemetry
-from .telemetry import DEFAULT_CLOSE_TIMEOUT_S, DEFAULT_PERIOD_S, Notify, Telemetry, _stderr
+from .streams import _new_stream, _recording_name, _resolve, open_telemetry
+from .telemetry import DEFAULT_CLOSE_TIMEOUT_S, Notify, Telemetry, _stderr
 from .viewer import HelperProcess, serve_argv, start_server, start_viewer, url_is_listening, viewer_argv
 
 rr = lazy_import("rerun")  # imported when telemetry is first used, not with this module
@@ -71,14 +70,9 @@ class TelemetrySession:
                  app_id: str = APP_ID, *, notify: Notify | None = None,
                  viewer_argv: Callable[[str, int], list[str]] = viewer_argv,
                  serve_argv: Callable[..., list[str]] = serve_argv,
-                 viewer_port: int = DEFAULT_GRPC_PORT, ab_period_s: float | None = None) -> None:
+                 viewer_port: int = DEFAULT_GRPC_PORT) -> None:
         self.notify = notify or _stderr
         self.specs = _resolve(specs, self.notify)
-        if ab_period_s is not None:  # checked here, before any child starts
-            if all(s.kind == "off" for s in self.specs):
-                _no_ab_without_sink(ab_period_s)
-            ABWindows.for_flush_period(ab_period_s, DEFAULT_PERIOD_S)
-        self.ab_period_s = ab_period_s
         self.recording_id = recording_id or str(uuid.uuid4())
         self.app_id = app_id
         self.viewer_argv = viewer_argv
@@ -176,16 +170,12 @@ class TelemetrySession:
             args += ["--rerun", spec.to_arg()]
         args += ["--rerun-recording-id", self.recording_id, "--rerun-app-id", self.app_id,
                  "--rerun-no-blueprint"]
-        if self.ab_period_s is not None:  # never with "off": refused in __init__
-            args += ["--rerun-ab", repr(self.ab_period_s)]
         return args
 
     def open(self, node: str, **options: Any) -> Telemetry | NullTelemetry:
         """Telemetry in this process that joins the recording like a child would."""
         if self._finished:
             raise HilError("telemetry session is finished")
-        if self.ab_period_s is not None:
-            options.setdefault("ab_period_s", self.ab_period_s)
         tel = open_telemetry(node, self._child_specs, self.recording_id, self.app_id,
                              send_blueprint=False, notify=self.notify, **options)
         if isinstance(tel, Telemetry):

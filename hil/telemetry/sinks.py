@@ -38,7 +38,6 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
-from ..argtypes import positive_float
 from ..errors import HilError
 from .blueprint import APP_ID
 
@@ -234,29 +233,16 @@ class TelemetryOptions:
     recording_id: str | None
     app_id: str
     send_blueprint: bool
-    ab_period_s: float | None = None
 
 
-def add_telemetry_arguments(parser: argparse.ArgumentParser, *, ab: bool = True, default_off: bool = False) -> None:
-    """Add ``--rerun`` and the hidden options a parent uses to make its children join its recording;
-    with ``ab``, ``--rerun-ab`` too (for the paced loops: ``hil demo``, ``plant``, ``controller``).
+def add_telemetry_arguments(parser: argparse.ArgumentParser, *, default_off: bool = False) -> None:
+    """Add ``--rerun`` and the hidden options a parent uses to make its children join its recording.
     ``default_off``: the command logs nothing unless asked (``hil simulate``)."""
     parser.add_argument("--rerun", action="append", metavar="SINK", default=None,
                         help=RERUN_HELP + (" Default: off." if default_off else RERUN_DEFAULT_HELP))
-    if ab:
-        parser.add_argument("--rerun-ab", type=positive_float, default=None, metavar="S",
-                            help="measure what telemetry costs the loop: log only in alternate windows of S "
-                                 "seconds of sim time and report the loop's work and deadline misses for "
-                                 "windows with and without telemetry apart (real time; S at least 1.5)")
     parser.add_argument("--rerun-recording-id", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--rerun-app-id", default=APP_ID, help=argparse.SUPPRESS)
     parser.add_argument("--rerun-no-blueprint", action="store_true", default=False, help=argparse.SUPPRESS)
-
-
-def check_ab_mode(args: argparse.Namespace) -> None:
-    """``--rerun-ab`` splits a real-time run; a lockstep run has no deadlines to compare."""
-    if getattr(args, "rerun_ab", None) is not None and getattr(args, "lockstep", False):
-        raise HilError("--rerun-ab measures the real-time loop; it cannot be used with --lockstep")
 
 
 def telemetry_options(args: argparse.Namespace) -> TelemetryOptions:
@@ -265,5 +251,4 @@ def telemetry_options(args: argparse.Namespace) -> TelemetryOptions:
         recording_id=getattr(args, "rerun_recording_id", None),
         app_id=getattr(args, "rerun_app_id", None) or APP_ID,
         send_blueprint=not getattr(args, "rerun_no_blueprint", False),
-        ab_period_s=getattr(args, "rerun_ab", None),
     )

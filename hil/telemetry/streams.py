@@ -108,13 +108,11 @@ def open_telemetry(node: str, specs: Iterable[str | SinkSpec] | None, recording_
     notify = notify or _stderr
     parsed = _resolve(specs, notify)
     if all(s.kind == "off" for s in parsed):
-        _no_ab_without_sink(options.get("ab_period_s"))
         return NullTelemetry()
     if any(s.kind in ("spawn", "serve") for s in parsed):
         from .session import TelemetrySession  # here: session.py imports this module
 
-        session = TelemetrySession(parsed, recording_id, app_id, notify=notify,
-                                   ab_period_s=options.pop("ab_period_s", None))
+        session = TelemetrySession(parsed, recording_id, app_id, notify=notify)
         try:
             tel = session.open(node, **options)
         except BaseException:
@@ -155,15 +153,8 @@ def _resolve(specs: Iterable[str | SinkSpec] | None, notify: Notify) -> list[Sin
 def telemetry_from_args(node: str, args: Any, **options: Any) -> Telemetry | NullTelemetry:
     """:func:`open_telemetry` from a namespace filled by :func:`add_telemetry_arguments`."""
     opts = telemetry_options(args)
-    if opts.ab_period_s is not None:
-        options.setdefault("ab_period_s", opts.ab_period_s)
     return open_telemetry(node, opts.specs, opts.recording_id, opts.app_id,
                           send_blueprint=opts.send_blueprint, **options)
-
-
-def _no_ab_without_sink(ab_period_s: float | None) -> None:
-    if ab_period_s is not None:
-        raise HilError("--rerun-ab compares the loop with and without telemetry: it needs a sink, not --rerun off")
 
 
 def _recording_name() -> str:

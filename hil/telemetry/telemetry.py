@@ -20,10 +20,9 @@ from typing import TYPE_CHECKING, Any
 
 from ..errors import HilError
 from ..timing import IdleWindow
-from .ab import ABWindows
 from .blueprint import APP_ID
 from .flusher import _Flusher, _Stream, _warm_up
-from .groups import Group, _AlternatingGroup, _WallClockGroup
+from .groups import Group, _WallClockGroup
 
 if TYPE_CHECKING:
     from .session import TelemetrySession
@@ -58,12 +57,9 @@ class Telemetry(_Flusher):
     def __init__(self, node: str, streams: list[_Stream], *, recording_id: str, app_id: str = APP_ID,
                  period: float = DEFAULT_PERIOD_S, max_buffered_rows: int = DEFAULT_MAX_BUFFERED_ROWS,
                  flush_timeout: float = DEFAULT_FLUSH_TIMEOUT_S,
-                 close_timeout: float = DEFAULT_CLOSE_TIMEOUT_S, notify: Notify | None = None,
-                 ab_period_s: float | None = None) -> None:
+                 close_timeout: float = DEFAULT_CLOSE_TIMEOUT_S, notify: Notify | None = None) -> None:
         if period <= 0:
             raise ValueError("period must be positive")
-        # --rerun-ab: log only in alternate windows of sim time, to measure what telemetry costs
-        self.ab = ABWindows.for_flush_period(ab_period_s, period) if ab_period_s is not None else None
         if max_buffered_rows < 1:
             raise ValueError("max_buffered_rows must be at least 1")
         self.node = node
@@ -110,10 +106,7 @@ class Telemetry(_Flusher):
         signals = tuple(signals)
         if not signals:
             raise HilError("a telemetry group needs at least one signal")
-        if self.ab is not None:
-            grp: Group = _AlternatingGroup(node, signals, self.max_buffered_rows, wall_clock, self.ab)
-        else:
-            grp = (_WallClockGroup if wall_clock else Group)(node, signals, self.max_buffered_rows, wall_clock)
+        grp = (_WallClockGroup if wall_clock else Group)(node, signals, self.max_buffered_rows, wall_clock)
         with self._groups_lock:
             clash = self._entities.intersection(grp.entities)
             if clash or len(set(grp.entities)) != len(grp.entities):
@@ -125,6 +118,12 @@ class Telemetry(_Flusher):
         with self._groups_lock:
             self._groups.append(grp)
         return grp
+
+    @property
+    def groups(self) -> tuple[Group, ...]:
+        """The groups asked for so far."""
+        with self._groups_lock:
+            return tuple(self._groups)
 
     def state(self, node: str, sim_time_ns: int, text: str, level: str = "INFO") -> None:
         """Log the node's state as text at ``/<node>/state`` (cheap; sent by the flusher)."""

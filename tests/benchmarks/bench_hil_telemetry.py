@@ -5,7 +5,7 @@
                                                    [--sink save|serve]
 
   1. lockstep runs with and without it, interleaved: the loop time per control step;
-  2. real-time runs with telemetry on and off in alternate windows of the same run (`--rerun-ab`):
+  2. real-time runs with telemetry on and off in alternate windows of the same run (the ab_windows observer):
      loop work per step and deadline misses of both kinds of window, so the host's drift from
      minute to minute (tens of percent here) cancels out; and the CPU of the telemetry threads;
   3. optionally (--pairs), pairs of whole real-time runs, one with telemetry and one without.
@@ -19,9 +19,8 @@ import json
 from pathlib import Path
 
 import numpy as np
+from ab_windows import ABWindows, neighbour_ratios
 from hilbench import demo, host_noise, print_noise, us
-
-from hil.telemetry.ab import ABWindows, neighbour_ratios
 
 HERE = Path(__file__).resolve().parent
 
@@ -36,7 +35,7 @@ def _median(values: list[float]) -> float:
 
 def telemetry_threads(rep: dict) -> tuple[float, float, float]:
     """CPU seconds of a node's loop thread, its telemetry flusher, and all other threads (Rerun's)."""
-    th = rep.get("threads_cpu_s") or {}
+    th = rep["observer"]["threads_cpu_s"]
     loop = th.get("loop", 0.0)
     flusher = sum(v for k, v in th.items() if k.startswith("hil-telemetry"))
     return loop, flusher, sum(th.values()) - loop - flusher
@@ -48,7 +47,7 @@ BURST_GAP_S = 0.05
 
 
 def miss_bursts(details: list[dict], period_s: float, settle_s: float) -> dict[str, int]:
-    """Bursts of deadline misses in the counted parts of on and off windows (``--rerun-ab``)."""
+    """Bursts of deadline misses in the counted parts of on and off windows (ab_windows)."""
     windows = ABWindows(period_s, settle_s)
     out = {"on": 0, "off": 0}
     last = None
@@ -61,7 +60,7 @@ def miss_bursts(details: list[dict], period_s: float, settle_s: float) -> dict[s
 
 
 def ab_runs(args) -> dict:
-    """Real-time runs with telemetry on and off in alternate windows of one run (--rerun-ab)."""
+    """Real-time runs with telemetry on and off in alternate windows of one run (ab_windows)."""
     per_run = {"plant": [], "controller": []}
     pooled = {k: {"on": [0.0, 0], "off": [0.0, 0]} for k in per_run}  # sum of work, steps
     misses = {"on": [0, 0, 0], "off": [0, 0, 0]}  # misses, of which in stalls, control periods
@@ -73,7 +72,7 @@ def ab_runs(args) -> dict:
         rep = demo(args.realtime_s, False, args.fifo, True, args.ab_window, sink=args.sink)
         parts = []
         for kind in ("plant", "controller"):
-            ab = rep[kind]["telemetry_ab"]
+            ab = rep[kind]["observer"]["telemetry_ab"]
             on, off = ab["on"]["work_s"], ab["off"]["work_s"]
             per_run[kind].append((_pct(on["p50"], off["p50"]), _pct(on["mean"], off["mean"])))
             neighbours[kind] += [100 * r for r in neighbour_ratios(ab["windows"])]
@@ -84,7 +83,7 @@ def ab_runs(args) -> dict:
             parts.append(f"{kind} work p50 {us(on['p50'])} against {us(off['p50'])} "
                          f"({_pct(on['p50'], off['p50']):+.1f} %), mean {us(on['mean'])} against {us(off['mean'])} "
                          f"({_pct(on['mean'], off['mean']):+.1f} %)")
-        ab = rep["plant"]["telemetry_ab"]
+        ab = rep["plant"]["observer"]["telemetry_ab"]
         for side in ("on", "off"):
             misses[side][0] += ab[side]["deadline_misses"]
             misses[side][1] += ab[side]["deadline_misses_in_stalls"]

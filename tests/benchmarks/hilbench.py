@@ -10,7 +10,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parents[1]))
 os.environ.setdefault("CI", "1")
 
 from hil.bus.config import parse_bus_spec  # noqa: E402
@@ -23,13 +24,29 @@ def demo(duration: float, lockstep: bool, fifo: bool, telemetry: bool = False, a
          sink: str = "save", plant_args: list[str] = (), controller_args: list[str] = (), pin: bool = False) -> dict:
     """One `hil demo`; its node reports. With ``telemetry``, to ``sink``: ``save`` as `hil demo
     --rerun save=` does (each node writes a part, merged after the run), ``serve`` to a gRPC server
-    and web viewer on 127.0.0.1 that no browser watches; ``ab_s``: telemetry in alternate windows
-    (--rerun-ab). ``plant_args``, ``controller_args``: node options (``--trigger timer``, ...);
+    and web viewer on 127.0.0.1 that no browser watches; every node report has the CPU of each
+    thread (the ab_windows observer); ``ab_s``: telemetry in alternate windows of ``ab_s`` too.
+    ``plant_args``, ``controller_args``: node options (``--trigger timer``, ...);
     ``pin``: each node's loop on a CPU of its own (`hil demo --pin`)."""
     scenario = load_scenario("paper-constant")
+    observe = {"HIL_LOOP_OBSERVER": "ab_windows:observer", "HIL_AB_PERIOD_S": "" if ab_s is None else repr(ab_s),
+               "PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")])}
+    saved = {k: os.environ.get(k) for k in observe}
+    os.environ.update(observe)  # the nodes demo starts inherit it
+    try:
+        return _demo(scenario, duration, lockstep, fifo, telemetry, sink, plant_args, controller_args, pin)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _demo(scenario, duration, lockstep, fifo, telemetry, sink, plant_args, controller_args, pin) -> dict:
     with tempfile.TemporaryDirectory() as d:
         sinks = ([f"save={d}/run.rrd"] if sink == "save" else [sink]) if telemetry else ["off"]
-        with TelemetrySession.for_parent(sinks, ab_period_s=ab_s, notify=lambda m: None) as session:
+        with TelemetrySession.for_parent(sinks, notify=lambda m: None) as session:
             opts = DemoOptions(scenario=scenario, scenario_ref="paper-constant", duration_s=duration,
                                bus=parse_bus_spec(None), lockstep=lockstep, realtime_priority=fifo, pin=pin,
                                telemetry_args=session.child_args(), run_dir=Path(d),

@@ -2,11 +2,15 @@
 
 The host's speed drifts by tens of percent from one minute to the next, more than telemetry
 costs, so a run with telemetry beside a run without compares the minutes as much as the settings.
-With ``--rerun-ab S`` (:class:`ABWindows`) a node logs its signal groups only in the even windows
-of ``S`` seconds of sim time (``[0, S)``, ``[2S, 3S)``, ...) and appends nothing in the odd ones.
-Its real-time loop counts work per step, control periods and deadline misses apart for the two
-kinds of window (:class:`ABCounter`), and its report gives both (``telemetry_ab``). Sim time is
-shared, so both nodes switch together.
+This module is a loop observer (:mod:`hil.nodes.observer`): with
+
+    HIL_LOOP_OBSERVER=ab_windows:observer HIL_AB_PERIOD_S=S  (and this folder on PYTHONPATH)
+
+each node logs its signal groups only in the even windows of ``S`` seconds of sim time (``[0, S)``,
+``[2S, 3S)``, ...) and appends nothing in the odd ones. Its real-time loop counts work per step,
+control periods and deadline misses apart for the two kinds of window (:class:`ABCounter`), and
+its report gives both under ``observer``. Sim time is shared, so both nodes switch together.
+Without ``HIL_AB_PERIOD_S`` the observer only adds the CPU of each thread to the report.
 
 The first ``settle_s`` of each window is not counted: the flusher drains every ``period`` (0.5 s),
 so the rows of an on window are still sent early in the off window after it.
@@ -14,13 +18,20 @@ so the rows of an on window are still sent early in the off window after it.
 What an off window still has, that a whole run with ``--rerun off`` would not: the Telemetry
 object and Rerun's threads, idle, and the flusher waking every period to find nothing (it then
 skips its flush). Node state changes are logged in both kinds of window (they are rare).
+Not product code: tests/benchmarks only.
 """
 
 from __future__ import annotations
 
-from ..errors import HilError
-from ..timing import TimingStats
+import os
+import threading
+from pathlib import Path
 
+from hil.errors import HilError
+from hil.nodes.observer import LoopObserver
+from hil.timing import TimingStats
+
+PERIOD_ENV = "HIL_AB_PERIOD_S"
 # How long after a switch the flusher may still be sending the window before: its period plus
 # the time one flush takes (tens of ms).
 SETTLE_MARGIN_S = 0.25
@@ -34,7 +45,7 @@ class ABWindows:
 
     def __init__(self, period_s: float, settle_s: float) -> None:
         if not period_s >= 2 * settle_s:
-            raise HilError(f"--rerun-ab: windows of {period_s:g} s are too short; at least {2 * settle_s:g} s "
+            raise HilError(f"HIL_AB_PERIOD_S: windows of {period_s:g} s are too short; at least {2 * settle_s:g} s "
                            f"(the first {settle_s:g} s of each are not counted: the flusher is still sending "
                            "the window before)")
         self.period_s = period_s
@@ -80,7 +91,7 @@ class _Side:
                 "deadline_misses_by_kind": dict(self.misses_by_kind)}
 
 
-class ABCounter:
+class ABCounter(LoopObserver):
     """A node's loop figures, counted apart for on and off windows (settling parts left out).
 
     Besides the two sides' distributions it keeps each window's mean work (two numbers a window),
@@ -127,6 +138,9 @@ class ABCounter:
             side.misses += 1
             side.misses_by_kind[kind] = side.misses_by_kind.get(kind, 0) + 1
 
+    def finish(self) -> dict:
+        return {"telemetry_ab": self.summary(), "threads_cpu_s": thread_cpu_s()}
+
     def summary(self) -> dict:
         """Both sides, and ``windows``: ``[index, steps, mean work]`` of each window (even: on)."""
         return {**self.windows.describe(), "on": self._sides[True].summary(), "off": self._sides[False].summary(),
@@ -149,7 +163,53 @@ def neighbour_ratios(windows: list[list]) -> list[float]:
     return out
 
 
-def ab_counter(telemetry) -> ABCounter | None:
-    """The counter for a node whose telemetry alternates (``--rerun-ab``), else None."""
-    windows = getattr(telemetry, "ab", None)
-    return ABCounter(windows) if windows is not None else None
+def thread_cpu_s() -> dict[str, float]:
+    """CPU seconds of each thread of this process, by name (Linux; empty elsewhere).
+
+    The main thread is ``loop``; Python threads go by their ``threading`` name (the telemetry
+    flusher is ``hil-telemetry-<node>``), native ones (Rerun's) by their kernel name. Threads of
+    one name are summed. Threads that have already ended are not listed.
+    """
+    task = Path("/proc/self/task")
+    if not task.is_dir():
+        return {}
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    names[threading.main_thread().native_id] = "loop"
+    tick = os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    for d in task.iterdir():
+        try:
+            stat = (d / "stat").read_text()
+            comm = (d / "comm").read_text().strip()
+        except OSError:  # the thread ended meanwhile
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) "; utime and stime are fields 14, 15
+        name = names.get(int(d.name), comm)
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+class ThreadCpu(LoopObserver):
+    """Only the CPU of each thread, taken when the loop ends (the telemetry threads still run)."""
+
+    def finish(self) -> dict:
+        return {"threads_cpu_s": thread_cpu_s()}
+
+
+def observer(kind: str, node, telemetry) -> LoopObserver:
+    """The factory ``HIL_LOOP_OBSERVER`` names: windows of ``HIL_AB_PERIOD_S``, or thread CPU only."""
+    text = os.environ.get(PERIOD_ENV, "").strip()
+    if not text:
+        return ThreadCpu()
+    try:
+        period_s = float(text)
+    except ValueError:
+        raise HilError(f"{PERIOD_ENV}={text}: not a number of seconds") from None
+    if node.cfg.lockstep:
+        raise HilError(f"{PERIOD_ENV} measures the real-time loop; a lockstep run has no deadlines to compare")
+    if not telemetry.enabled:
+        raise HilError(f"{PERIOD_ENV} compares the loop with and without telemetry: it needs a sink, not --rerun off")
+    windows = ABWindows.for_flush_period(period_s, telemetry.period)
+    for grp in telemetry.groups:
+        grp.keep_only(windows.logging)
+    return ABCounter(windows)

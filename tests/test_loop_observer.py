@@ -1,9 +1,12 @@
-"""``--rerun-ab``: telemetry on and off in alternate windows of one run, and the loop figures of each."""
+"""The loop observer hook (hil.nodes.observer), and the measurement tool that uses it to run
+telemetry on and off in alternate windows of one run (tests/benchmarks/ab_windows.py)."""
 
 from __future__ import annotations
 
 import json
 import os
+import sys
+from pathlib import Path
 
 os.environ["CI"] = "1"  # Rerun analytics off, in this process and in every child
 
@@ -12,10 +15,13 @@ import pytest
 from helpers_hil import bus_args, fresh_port, run_hil
 
 from hil.errors import HilError
-from hil.telemetry import TelemetrySession, open_telemetry, read_recording
-from hil.telemetry.ab import ABCounter, ABWindows, neighbour_ratios
+from hil.telemetry import open_telemetry, read_recording
 from hil.telemetry.flusher import _Stream
 from hil.telemetry.telemetry import Telemetry
+
+BENCH = Path(__file__).resolve().parent / "benchmarks"
+sys.path.insert(0, str(BENCH))
+from ab_windows import ABCounter, ABWindows, neighbour_ratios  # noqa: E402
 
 S = 1_000_000_000  # ns
 
@@ -68,10 +74,13 @@ def test_counter_keeps_on_and_off_apart():
 
 def test_groups_log_only_in_on_windows(tmp_path):
     path = tmp_path / "ab.rrd"
-    tel = open_telemetry("plant", [f"save={path}"], notify=lambda m: None, ab_period_s=2.0)
-    assert tel.ab is not None and tel.ab.period_s == 2.0
+    tel = open_telemetry("plant", [f"save={path}"], notify=lambda m: None)
     g = tel.group("plant", ["position/x"])
     w = tel.group("controller", ["command/u"], wall_clock=True)
+    windows = ABWindows.for_flush_period(2.0, tel.period)
+    assert tel.groups == (g, w)
+    for grp in tel.groups:
+        grp.keep_only(windows.logging)
     times = np.arange(0, 8 * S, 10_000_000)
     for t in times.tolist():
         g.append(t, (t * 1e-9,))
@@ -79,7 +88,7 @@ def test_groups_log_only_in_on_windows(tmp_path):
     tel.state("plant", 3 * S, "Running")  # states are logged in every window
     tel.close()
     on = times[(times // (2 * S)) % 2 == 0]
-    assert tel.stats()["rows_appended"] == 2 * len(on) == len(times)
+    assert tel.stats()["rows_appended"] == 2 * len(on)
     rec = read_recording(path)
     t, v = rec["/plant/position/x"]
     assert t.tolist() == on.tolist() and np.allclose(v, on * 1e-9)
@@ -117,49 +126,50 @@ def test_flusher_makes_no_rerun_call_when_there_is_nothing_new():
     assert rec.flushes == 2, "the final flush always runs"
 
 
-def test_session_passes_ab_to_children_and_checks_it_first(tmp_path):
-    with TelemetrySession.for_parent([f"save={tmp_path / 'x.rrd'}"], ab_period_s=2.5) as s:
-        args = s.child_args()
-        assert args[args.index("--rerun-ab") + 1] == "2.5"
-    with pytest.raises(HilError, match="needs a sink, not --rerun off"):
-        TelemetrySession.for_parent(["off"], ab_period_s=3.0)
-    with pytest.raises(HilError, match="too short"):
-        TelemetrySession.for_parent([f"save={tmp_path / 'y.rrd'}"], ab_period_s=1.0)
-    with pytest.raises(HilError, match="needs a sink"):
-        open_telemetry("plant", ["off"], ab_period_s=3.0)
+def _observe(monkeypatch, factory: str, period_s: float | None = None) -> None:
+    """Every node started from here on loads ``factory`` as its loop observer."""
+    monkeypatch.setenv("HIL_LOOP_OBSERVER", factory)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(BENCH), os.environ.get("PYTHONPATH", "")]))
+    if period_s is not None:
+        monkeypatch.setenv("HIL_AB_PERIOD_S", str(period_s))
+
+
+@pytest.mark.parametrize("factory, message", [
+    ("no_such_module:observer", "HIL_LOOP_OBSERVER=no_such_module:observer: No module named 'no_such_module'"),
+    ("ab_windows:nothing", "HIL_LOOP_OBSERVER=ab_windows:nothing: module 'ab_windows' has no attribute 'nothing'"),
+    ("builtins:slice", "HIL_LOOP_OBSERVER=builtins:slice: the factory returned slice, not a LoopObserver"),
+])
+def test_a_bad_observer_is_a_clear_error(monkeypatch, factory, message):
+    _observe(monkeypatch, factory)
+    run = run_hil(["plant", "--lockstep", "--duration", 1, *bus_args(fresh_port()), "--rerun", "off"], timeout=60)
+    assert run.returncode == 1, run
+    assert f"error: {message}" in run.stderr and "Traceback" not in run.stderr, run.stderr
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--rerun", "off", "--rerun-ab", "3"], "needs a sink, not --rerun off"),
-    (["--rerun", "save=SAVE", "--rerun-ab", "1"], "too short; at least 1.5 s"),
-    (["--rerun", "save=SAVE", "--rerun-ab", "3", "--lockstep"], "cannot be used with --lockstep"),
+    (["--rerun", "off"], "compares the loop with and without telemetry: it needs a sink, not --rerun off"),
+    (["--rerun", "save=SAVE", "--lockstep"], "measures the real-time loop; a lockstep run has no deadlines to compare"),
 ])
-def test_demo_refuses_ab_it_cannot_measure(tmp_path, extra, message):
+def test_ab_windows_refuse_what_they_cannot_measure(tmp_path, monkeypatch, extra, message):
+    _observe(monkeypatch, "ab_windows:observer", 3.0)
     extra = [a.replace("SAVE", str(tmp_path / "r.rrd")) for a in extra]
-    run = run_hil(["demo", "--duration", 2, *bus_args(fresh_port()), *extra], timeout=60)
+    run = run_hil(["plant", "--duration", 2, *bus_args(fresh_port()), *extra], timeout=60)
     assert run.returncode == 1, run
-    assert run.stderr.startswith("error: ") and message in run.stderr and "Traceback" not in run.stderr
-    assert not (tmp_path / "r.rrd").exists()
-
-
-def test_simulate_has_no_ab_option(tmp_path):
-    run = run_hil(["simulate", "--rerun", f"save={tmp_path / 's.rrd'}", "--rerun-ab", "3"], timeout=60)
-    assert run.returncode == 2 and "unrecognized arguments: --rerun-ab" in run.stderr
+    assert f"error: HIL_AB_PERIOD_S {message}" in run.stderr and "Traceback" not in run.stderr, run.stderr
 
 
 @pytest.mark.bus
-def test_demo_splits_a_real_time_run(tmp_path):
+def test_demo_splits_a_real_time_run(tmp_path, monkeypatch):
     """A 6 s run in 1.5 s windows: both nodes report work for both kinds; the file holds on windows only."""
+    _observe(monkeypatch, "ab_windows:observer", 1.5)
     out = tmp_path / "ab.rrd"
     run = run_hil(["demo", "--duration", 6, *bus_args(fresh_port()), "--rerun", f"save={out}",
-                   "--rerun-ab", "1.5", "--report-dir", tmp_path / "reports"], timeout=120)
+                   "--report-dir", tmp_path / "reports"], timeout=120)
     assert run.returncode == 0, run
-    assert "telemetry on against off, in alternate windows of 1.5 s" in run.stdout
-    assert "plant work per step: p50" in run.stdout and "controller work per step: p50" in run.stdout
     plant = json.loads((tmp_path / "reports" / "plant.json").read_text())
     controller = json.loads((tmp_path / "reports" / "controller.json").read_text())
     for rep, per_window in ((plant, 600), (controller, 300)):  # 0.75 s counted of each window, two each
-        ab = rep["telemetry_ab"]
+        ab = rep["observer"]["telemetry_ab"]
         assert ab["period_s"] == 1.5 and ab["settle_s"] == 0.75
         for side in ("on", "off"):
             # every step that ran counts; a host stall's skipped steps have no work of their own. A
@@ -167,12 +177,12 @@ def test_demo_splits_a_real_time_run(tmp_path):
             # with the frame): up to 2 % more
             assert 0.5 * 2 * per_window <= ab[side]["steps"] <= 1.02 * 2 * per_window, (side, ab)
             assert ab[side]["work_s"]["p50"] > 0
-    p = plant["telemetry_ab"]
+    p = plant["observer"]["telemetry_ab"]
     assert [w[0] for w in p["windows"]] == [0, 1, 2, 3]
     assert p["on"]["control_periods"] == p["off"]["control_periods"] == 600
     assert p["on"]["deadline_misses"] + p["off"]["deadline_misses"] <= plant["deadline_misses"]
     for rep, node in ((plant, "plant"), (controller, "controller")):
-        threads = rep["threads_cpu_s"]  # CPU by thread: the loop did the work, the flusher little
+        threads = rep["observer"]["threads_cpu_s"]  # CPU by thread: the loop did the work, the flusher little
         assert threads["loop"] > 0.5 and threads[f"hil-telemetry-{node}"] < threads["loop"] / 5, threads
     rec = read_recording(out)
     for ent in ("/plant/position/x", "/controller/command/u"):
@@ -181,3 +191,12 @@ def test_demo_splits_a_real_time_run(tmp_path):
         assert ((t // 1_500_000_000) % 2 == 0).all(), f"{ent} logged in an off window"
         assert t.max() >= 3_000_000_000, "the second on window is there too"
     assert [s for _, s in rec.texts["/plant/state"]][-1] == "Stopped"
+
+
+@pytest.mark.bus
+def test_no_observer_leaves_the_report_as_it_is(tmp_path):
+    run = run_hil(["demo", "--lockstep", "--duration", 1, *bus_args(fresh_port()), "--rerun", "off",
+                   "--report-dir", tmp_path], timeout=60)
+    assert run.returncode == 0, run
+    for node in ("plant", "controller"):
+        assert "observer" not in json.loads((tmp_path / f"{node}.json").read_text())

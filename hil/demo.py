@@ -4,7 +4,7 @@ The parent starts both nodes (``python -m hil plant|controller``) and waits unti
 the bus. Then it tells the controller to start, then the plant, each on its own clock at whatever
 phase that gives: the nodes share no time grid, as a plant and real firmware would not. It waits
 for them, stops them cleanly (SIGTERM, then SIGKILL) on failure, timeout or Ctrl-C, and joins
-their records into one run record by the sample each command was computed from
+their step logs into one run record by the sample each command was computed from
 (:mod:`hil.join`). Optionally it records every frame on the bus with python-can's writers
 (``--can-log``).
 
@@ -34,7 +34,7 @@ from .bus.config import BusConfig, open_bus, with_fresh_port
 from .bus.faults import FaultSpec
 from .demo_faults import ProcessFaults
 from .errors import BusConfigError, HilError
-from .join import join_records, plant_tracking_rms, reference_offset
+from .join import join_step_logs, plant_tracking_rms, reference_offset
 from .nodes.runner import NOW
 from .record import RunRecord
 from .scenario import Scenario
@@ -79,7 +79,7 @@ class DemoResult:
     can_log_frames: int = 0
     failures: list[str] = field(default_factory=list)
     interrupted: bool = False
-    plant_tracking_rms_m: float | None = None  # the plant's own record at every step, over the record's span
+    plant_tracking_rms_m: float | None = None  # the plant's step log at every step, over the run record's span
     process_faults: list[dict] = field(default_factory=list)  # what hil.demo_faults did, and when
 
     @property
@@ -125,7 +125,7 @@ def _node_command(kind: str, opts: DemoOptions, run_dir: Path, duration_s: float
     duration_s = opts.duration_s if duration_s is None else duration_s
     cmd = [sys.executable, "-m", "hil", kind, "--scenario", opts.scenario_ref, "--duration", repr(duration_s),
            *opts.bus.to_args(allow_network=opts.allow_network),
-           "--report", str(run_dir / f"{kind}.json"), "--record", str(run_dir / f"{kind}.npz"),
+           "--report", str(run_dir / f"{kind}.json"), "--step-log", str(run_dir / f"{kind}.npz"),
            "--sync-stdin", "--parent-pid", str(os.getpid()), *opts.telemetry_args]
     if opts.lockstep:
         cmd.append("--lockstep")
@@ -221,11 +221,11 @@ def _forward(kind: str, stream) -> None:
         print(f"{kind}: {line.rstrip()}", file=sys.stderr)
 
 
-def merge_records(run_dir: Path, reports: dict[str, dict], scenario: Scenario,
+def run_record_from_step_logs(run_dir: Path, reports: dict[str, dict], scenario: Scenario,
                   label: str) -> tuple[RunRecord | None, float | None]:
-    """The run record (the columns of ``hil simulate``) from both nodes' records, joined by the
+    """The run record (the columns of ``hil simulate``) from both nodes' step logs, joined by the
     sample each command was computed from (see :mod:`hil.join`), and the RMS tracking error of
-    the plant's own record at every plant step over the same span."""
+    the plant's own step log at every plant step over the same span."""
     try:
         c = dict(np.load(run_dir / "controller.npz"))
         p = dict(np.load(run_dir / "plant.npz"))
@@ -234,7 +234,7 @@ def merge_records(run_dir: Path, reports: dict[str, dict], scenario: Scenario,
     if len(c["t"]) == 0 or len(p["t"]) == 0 or set(reports) != {"plant", "controller"}:
         return None, None
     offset = reference_offset(reports["plant"], reports["controller"])
-    record = join_records(p, c, offset, scenario.trajectory(), label)
+    record = join_step_logs(p, c, offset, scenario.trajectory(), label)
     if not len(record):
         return record, None
     span = (record["t"][0], record["t"][-1] + scenario.control_dt)
@@ -314,7 +314,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             err = reports[kind].get("error") or f"exit status {status[kind]}"
             failures.append(f"{kind}: {err}")
     label = opts.scenario.name + (" (lockstep)" if opts.lockstep else " (real time)")
-    record, plant_rms = merge_records(run_dir, reports, opts.scenario, label)
+    record, plant_rms = run_record_from_step_logs(run_dir, reports, opts.scenario, label)
     if own_dir:
         for f in run_dir.iterdir():
             f.unlink()

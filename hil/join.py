@@ -1,4 +1,4 @@
-"""One run record from the two nodes' records: joined by the sample each command was computed
+"""One run record from the two nodes' step logs: joined by the sample each command was computed
 from, never by row index.
 
 A node skips the periods of a host stall and writes no row for them, so row k of the controller is
@@ -57,7 +57,7 @@ def reference_at(trajectory, t: np.ndarray) -> np.ndarray:
     return np.array([trajectory.sample(float(ti))[0] for ti in t])
 
 
-def join_records(plant: dict[str, np.ndarray], controller: dict[str, np.ndarray], offset_s: float, trajectory,
+def join_step_logs(plant: dict[str, np.ndarray], controller: dict[str, np.ndarray], offset_s: float, trajectory,
                  label: str) -> RunRecord:
     """The run record (the columns of ``hil simulate``): x, x', x'', P_s, P_L and the true d(u)
     from the plant step of each row's sample, u, u_hat, d_hat and e from the controller, t and

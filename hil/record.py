@@ -35,7 +35,7 @@ COLUMN_NAMES = tuple(c[0] for c in COLUMNS)
 
 
 class RowLog:
-    """A node's per-step record: rows of floats packed in an ``array('d')`` (8 bytes a value), so a
+    """A node's step log: rows of floats packed in an ``array('d')`` (8 bytes a value), so a
     long run costs a fifth of the memory of a list of tuples; appending stays one call."""
 
     __slots__ = ("names", "_data")

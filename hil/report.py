@@ -3,7 +3,7 @@
 The recording holds the plant's physics at the plant rate and the controller's signals at the
 control rate, each node on its own time on the ``sim_time`` timeline. A recording of the two HIL
 nodes also says which sample is which (:data:`~hil.telemetry.blueprint.PLANT_SAMPLE_SIGNALS`),
-and its rows are joined as ``hil demo`` joins the nodes' records (:mod:`hil.join`), so the report
+and its rows are joined as ``hil demo`` joins the nodes' step logs (:mod:`hil.join`), so the report
 of a run equals its summary and export. A recording of ``hil simulate`` (one process, one clock)
 is joined at equal instants of sim time.
 """
@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from .errors import HilError
-from .join import join_records
+from .join import join_step_logs
 from .record import COLUMN_NAMES, RunRecord
 from .telemetry import read_recording
 from .telemetry.blueprint import (
@@ -92,7 +92,7 @@ def _joined(rec, path, trajectory, label: str) -> RunRecord:
     controller["fresh"] = _on(c_ns, *rec[CONTROLLER_SAMPLE_FRESH], 0.0)
     p0, c0 = _origin(rec, PLANT_ORIGIN), _origin(rec, CONTROLLER_ORIGIN)
     offset = c0 - p0 if math.isfinite(p0) and math.isfinite(c0) else 0.0  # lockstep: both count from sample 0
-    record = join_records(plant, controller, offset, trajectory, label)
+    record = join_step_logs(plant, controller, offset, trajectory, label)
     if not len(record):
         raise HilError(f"{path}: no controller period could be joined with the plant sample it used")
     return record

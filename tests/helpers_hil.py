@@ -108,12 +108,12 @@ class Node:
     def __init__(self, kind: str, port: int, duration: float, out_dir: Path, extra=()) -> None:
         self.kind = kind
         self.report_path = out_dir / f"{kind}.json"
-        self.record_path = out_dir / f"{kind}.npz"
+        self.step_log_path = out_dir / f"{kind}.npz"
         self.stderr_path = out_dir / f"{kind}.stderr"
         self._stderr = open(self.stderr_path, "w")  # noqa: SIM115 - open while the process runs
         self.proc = subprocess.Popen(
             [*HIL, kind, "--duration", str(duration), *bus_args(port), "--report", str(self.report_path),
-             "--record", str(self.record_path), "--sync-stdin", *RERUN_OFF, *map(str, extra)],
+             "--step-log", str(self.step_log_path), "--sync-stdin", *RERUN_OFF, *map(str, extra)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, text=True, env=env(), cwd=ROOT,
             start_new_session=True, preexec_fn=default_signals)
 
@@ -150,8 +150,8 @@ class Node:
     def report(self) -> dict:
         return json.loads(self.report_path.read_text())
 
-    def record(self) -> dict[str, np.ndarray]:
-        return dict(np.load(self.record_path))
+    def step_log(self) -> dict[str, np.ndarray]:
+        return dict(np.load(self.step_log_path))
 
     def kill(self) -> None:
         kill_group(self.proc)

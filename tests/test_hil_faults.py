@@ -64,7 +64,7 @@ def test_controller_killed_plant_watchdog_closes_valve(tmp_path):
     states = [s for _, s in rep["state_changes"]]
     assert states[-1] == "Stopped" and states[-2] == "FailSafe", rep["state_changes"]
 
-    rec = plant.record()
+    rec = plant.step_log()
     t, u = rec["t"], rec["u"]
     assert len(t) == rep["steps"]
     t_last = rec["command_t"][-1]  # when the last command took effect
@@ -106,7 +106,7 @@ def test_plant_killed_controller_goes_failsafe(tmp_path):
     assert all(changes[i + 1][1] == "Running" for i, (t, s) in enumerate(changes[:-2]) if s == "FailSafe")
     assert KILL_AT_S - 0.5 < t_failsafe < KILL_AT_S + 0.5, changes
 
-    rec = ctrl.record()
+    rec = ctrl.step_log()
     t, u, fresh = rec["t"], rec["u"], rec["fresh"]
     last = int(np.flatnonzero(fresh > 0)[-1])
     t_last = t[last]

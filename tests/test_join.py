@@ -1,4 +1,4 @@
-"""The join of the two nodes' records (hil.join), on records made here with a gap in them.
+"""The join of the two nodes' step logs (hil.join), on step logs made here with a gap in them.
 
 The controller skips 40 periods (a host stall) and holds a sample once; after the gap every row
 must still pair with the plant step of the very sample it used, and the tracking error must be
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from firmware_sim.reference import SineTrajectory
-from hil.join import join_records, match_samples, plant_tracking_rms
+from hil.join import join_step_logs, match_samples, plant_tracking_rms
 
 H, T = 1.25e-3, 2.5e-3
 TRAJ = SineTrajectory()
@@ -54,7 +54,7 @@ def test_rows_after_a_gap_pair_with_the_sample_they_used():
     fresh = controller["fresh"] > 0
     assert np.array_equal(match[fresh], np.asarray(used)[fresh])
     assert (match[~fresh] == -1).all()  # a held sample has no instant of its own
-    rec = join_records(plant, controller, OFFSET, TRAJ, "test")
+    rec = join_step_logs(plant, controller, OFFSET, TRAJ, "test")
     assert len(rec) == len(used) - 1
     np.testing.assert_array_equal(rec["t"], plant["t"][match[fresh]] - OFFSET)
     np.testing.assert_array_equal(rec["x"], plant["x"][match[fresh]])
@@ -68,7 +68,7 @@ def test_rows_after_a_gap_pair_with_the_sample_they_used():
 def test_the_joined_rms_is_the_plants_own_against_x_d():
     plant = _plant(8000)
     controller, _ = _controller(plant, skip=range(1500, 1540), held=-1)
-    rec = join_records(plant, controller, OFFSET, TRAJ, "test")
+    rec = join_step_logs(plant, controller, OFFSET, TRAJ, "test")
     e = rec["x"] - rec["x_d"]
     joined = math.sqrt(float(np.mean(e * e)))
     own = plant_tracking_rms(plant, OFFSET, TRAJ, rec["t"][0], rec["t"][-1] + T)

@@ -158,7 +158,7 @@ def test_a_controller_written_elsewhere_drives_the_plant(tmp_path):
         kill_group(outside)
         plant.kill()
     sent = np.array(json.loads(log.read_text()))
-    p, rec = plant.report(), plant.record()
+    p, rec = plant.report(), plant.step_log()
     print(f"outside controller sent {len(sent)} commands; plant received {p['commands']}, misses "
           f"{p['deadline_misses']} of {p['control_periods']}, latency p50 {p['latency_s']['p50'] * 1e6:.0f} us")
     assert p["bus"]["codec"]["rejected"] == 0, p["bus"]["codec"]

@@ -47,7 +47,7 @@ def add_subparser(subparsers) -> None:
                         "here, it lowers the real-time latency (docs/benchmarks.md)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write the paper's four panels as PNG")
     p.add_argument("--report-dir", type=Path, metavar="DIR",
-                   help="keep both nodes' reports and records here (plant.json, controller.json, plant.npz, "
+                   help="keep both nodes' reports and step logs here (plant.json, controller.json, plant.npz, "
                         "controller.npz); by default they go to a temporary directory that is removed")
     add_telemetry_arguments(p)
     add_verdict_arguments(p, TRACKING + TIMING)

@@ -288,12 +288,12 @@ class ControllerNode(TimingModels, NodeBase):
 
     # ------------------------------------------------------------------ results
 
-    def record(self) -> dict[str, np.ndarray]:
+    def step_log(self) -> dict[str, np.ndarray]:
         return self.rows.columns()
 
     def write_export(self, path) -> None:
         """The firmware's own view as CSV: one row per control period, :data:`EXPORT_COLUMNS`."""
-        rec = self.record()
+        rec = self.step_log()
         write_columns_csv(path, {name: rec[name] for name in EXPORT_COLUMNS})
 
     def _report(self) -> dict:

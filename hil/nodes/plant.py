@@ -44,7 +44,7 @@ from .watchdog import CommandWatchdog
 
 LOG = logging.getLogger(__name__)
 
-# Columns of the plant's per-step record. Row j: the state at the step's start t (the sample of
+# Columns of the plant's step log. Row j: the state at the step's start t (the sample of
 # that instant, with its alive counter and the clock time it was sent, if one was), and the
 # voltage in force at the step's end with its true d(u); ``commands`` took effect in the step.
 RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "u", "d", "p_s", "p_l", "commands", "sample_counter", "sample_sent")
@@ -340,7 +340,7 @@ class PlantNode(NodeBase):
 
     # ------------------------------------------------------------------ results
 
-    def record(self) -> dict[str, np.ndarray]:
+    def step_log(self) -> dict[str, np.ndarray]:
         return {**self.rows.columns(), **self.commands.columns()}
 
     def _report(self) -> dict:

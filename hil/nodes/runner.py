@@ -1,7 +1,7 @@
 """The process shell shared by ``hil plant`` and ``hil controller``.
 
 Open the bus and the codec, build the node, optionally wait for ``hil demo``'s start signal, run,
-and always leave the report (JSON) and the per-step record (.npz) behind, also after SIGTERM or
+and always leave the node report (JSON) and the step log (.npz) behind, also after SIGTERM or
 Ctrl-C, so that nothing already measured is lost.
 """
 
@@ -177,8 +177,8 @@ def run_node(kind: str, args, make_node) -> int:
                 report["observer"] = observed
             report["faults"] = bus.stats() if faults else []
             _write(args.report, lambda p: p.write_text(json.dumps(report, indent=1)))
-            record = node.record()
-            _write(args.record, lambda p: np.savez(p, **record))
+            log = node.step_log()
+            _write(args.step_log, lambda p: np.savez(p, **log))
             if getattr(args, "export", None) is not None:
                 node.write_export(args.export)
                 print(f"wrote {args.export}", file=sys.stderr)
@@ -230,8 +230,9 @@ def add_node_arguments(p, kind: str) -> None:
                    help="inject a fault into the frames this node sends, repeatable: KIND:TARGET[:K=V,...][@T0-T1], "
                         "e.g. drop:ValveCommand:p=0.5@2-3 or stuck:Position@4 (kinds in hil/bus/faults.py and the "
                         "docs/faults.md)")
-    p.add_argument("--report", type=Path, metavar="PATH.json", help="write the node's summary here at exit")
-    p.add_argument("--record", type=Path, metavar="PATH.npz", help="write the node's per-step record here at exit")
+    p.add_argument("--report", type=Path, metavar="PATH.json", help="write the node report (JSON) here at exit")
+    p.add_argument("--step-log", type=Path, metavar="PATH.npz",
+                   help="write the node's step log (its per-step arrays) here at exit")
     # Internal: `hil demo` and the tests start a node when they choose (a start time, or "now") and
     # avoid orphans.
     p.add_argument("--sync-stdin", action="store_true", help=argparse_suppress())

@@ -17,13 +17,23 @@ samples bring it back to Running.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import IntEnum
 from typing import NamedTuple
 
 from . import plausibility
 from .control_law import ControllerParams, Diagnostics, Reference, Sensors
 from .laws import get_law
 
-BOOTING, RUNNING, FAULT, FAILSAFE, STOPPED = "Booting", "Running", "Fault", "FailSafe", "Stopped"
+
+class NodeState(IntEnum):
+    """The node state machine. Names and values are the DBC's NodeStateTable (tests/test_dbc.py
+    holds them to it): a state goes on the bus as its value and into reports as its name."""
+
+    Booting = 0
+    Running = 1
+    Fault = 2
+    FailSafe = 3
+    Stopped = 4
 
 
 @dataclass(frozen=True)
@@ -47,7 +57,7 @@ class FirmwareApp:
     def __init__(self, config: FirmwareConfig) -> None:
         self.config = config
         self.law = get_law(config.params.law)
-        self.state = BOOTING
+        self.state = NodeState.Booting
         self.control_state = self.law.initial_state(config.params)
         self.stale_sensor_fault = False
         self.stale_events = 0  # transitions into fail-safe
@@ -87,19 +97,19 @@ class FirmwareApp:
                                                    t if self._sample_t is None else self._sample_t, y.x, y.x_dot,
                                                    y.x_ddot)
             if self.plausibility.fault:
-                self.state = FAULT
+                self.state = NodeState.Fault
                 return Command(cfg.failsafe_voltage_v, self._counter, ref, None, None)
-            if self.state != RUNNING:
-                self.state = RUNNING
+            if self.state != NodeState.Running:
+                self.state = NodeState.Running
                 self.stale_sensor_fault = False
             u, self.control_state, diag = self.law.step(cfg.params, self.control_state, y, Reference(*ref))
             return Command(u, self._counter, ref, y, diag)
         self._periods_without_sample += 1
-        if self.state == RUNNING and self._periods_without_sample >= cfg.stale_after_periods:
-            self.state = FAILSAFE
+        if self.state == NodeState.Running and self._periods_without_sample >= cfg.stale_after_periods:
+            self.state = NodeState.FailSafe
             self.stale_sensor_fault = True
             self.stale_events += 1
-        if self.state == RUNNING:
+        if self.state == NodeState.Running:
             # A single late sample: hold the last one for this period (zero-order hold).
             y = self._sample
             u, self.control_state, diag = self.law.step(cfg.params, self.control_state, y, Reference(*ref))

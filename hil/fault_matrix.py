@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from firmware_sim.app import NodeState
+
 from .bus.codec import load_database
 from .bus.config import BusConfig
 from .bus.faults import parse_fault
@@ -59,8 +61,8 @@ class Outcome:
         return next((t for t, s in self.states(node) if s == state and t >= after - 1e-9), None)
 
     def running_at_end(self, node: str) -> bool:
-        states = [s for _, s in self.states(node) if s != "Stopped"]
-        return bool(states) and states[-1] == "Running"
+        states = [s for _, s in self.states(node) if s != NodeState.Stopped.name]
+        return bool(states) and states[-1] == NodeState.Running.name
 
     def offset_error_mm(self, t0: float, t1: float) -> float:
         """Mean x - x_d of the plant's record over [t0, t1), mm."""
@@ -96,7 +98,7 @@ def _trip_and_recovery(o: Outcome, t_end: float, rejected: int | None = None) ->
     if not trips:
         return Verdict(False, "no watchdog trip", rejected=rejected)
     t = trips[0]
-    back = o.first("plant", "Running", trips[-1]["t"])
+    back = o.first("plant", NodeState.Running.name, trips[-1]["t"])
     ok = abs(t["since_last_command_ms"] - 10.0) < 1e-6 and back is not None and o.running_at_end("plant")
     return Verdict(ok, f"valve closed {t['since_last_command_ms']:.1f} ms after the last command, "
                        f"{len(trips)} trip(s), running again at {back if back is None else round(back, 4)} s",
@@ -107,7 +109,7 @@ def _failsafe_and_recovery(o: Outcome, state: str, t_end: float | None) -> Verdi
     t = o.first("controller", state, AT)
     if t is None:
         return Verdict(False, f"the controller never went {state}")
-    back = o.first("controller", "Running", t) if t_end is not None else None
+    back = o.first("controller", NodeState.Running.name, t) if t_end is not None else None
     ok = (t_end is None and not o.running_at_end("controller")) or (t_end is not None and back is not None
                                                                     and o.running_at_end("controller"))
     return Verdict(ok, f"{state} at {t:.4f} s" + (f", running again at {back:.4f} s" if back else ", to the end"),
@@ -176,7 +178,7 @@ def _corrupt_commands(o: Outcome) -> Verdict:
 
 
 def _no_failsafe(o: Outcome) -> Verdict:
-    fs = o.first("controller", "FailSafe", AT)
+    fs = o.first("controller", NodeState.FailSafe.name, AT)
     ok = (fs is None or _stall(o, fs - 4 * T - 0.005, fs)) and o.controller["stale_periods"] >= 1
     return Verdict(ok, f"{o.controller['stale_periods']} stale periods, "
                        + ("no fail-safe" if fs is None else f"fail-safe at {fs:.4f} s"), None, True)
@@ -184,8 +186,8 @@ def _no_failsafe(o: Outcome) -> Verdict:
 
 def _offset(o: Outcome, base: Outcome | None, by_mm: float) -> Verdict:
     shift = o.offset_error_mm(3.0, 5.0) - (base.offset_error_mm(3.0, 5.0) if base else 0.0)
-    onset = o.first("controller", "Fault", AT)  # the bias comes as a step: that the check may see, once
-    later = [t for t, s in o.states("controller") if s == "Fault" and t > AT + 0.05]
+    onset = o.first("controller", NodeState.Fault.name, AT)  # the bias comes as a step: that the check may see, once
+    later = [t for t, s in o.states("controller") if s == NodeState.Fault.name and t > AT + 0.05]
     ok = (onset is None or onset < AT + 0.05) and not later and o.running_at_end("controller") and \
         abs(shift + by_mm) <= 0.25 * abs(by_mm)
     seen = "its onset (a step) flagged once, then" if onset is not None else ""
@@ -196,7 +198,7 @@ def _offset(o: Outcome, base: Outcome | None, by_mm: float) -> Verdict:
 def _flood(o: Outcome) -> Verdict:
     n, injected = o.codec("controller", "unknown_id"), o.injected()
     misses = _misses(o, AT, 3.1)
-    fs = o.first("controller", "FailSafe", AT)
+    fs = o.first("controller", NodeState.FailSafe.name, AT)
     ok = (injected > 0 and n == injected and not _unexcused_trips(o, AT, 3.1)
           and (fs is None or _stall(o, fs - 4 * T - 0.005, fs))
           and o.running_at_end("plant") and o.running_at_end("controller"))
@@ -239,14 +241,14 @@ def cases() -> list[Case]:
              "valve closes, runs again", lambda o: _trip_and_recovery(o, 2.2, o.codec("plant", "bad_length"))),
         Case("drop samples 100 ms", [f"drop:{sens}@2-2.1"], "the controller holds its last sample, goes fail-safe "
              "after 4 stale periods, runs again when samples return",
-             lambda o: _failsafe_and_recovery(o, "FailSafe", 2.1)),
+             lambda o: _failsafe_and_recovery(o, NodeState.FailSafe.name, 2.1)),
         Case("burst of 3 samples lost", [f"burst-drop:{sens}:k=3@2"], "the controller runs a period or two with the "
              "held sample, no fail-safe", _no_failsafe),
         Case("samples corrupted", [f"corrupt:{sens}:p=0.2@2-3"], "each corrupt frame is rejected (bad CRC) and "
              "counted", lambda o: _exact_rejections(o, "controller", "bad_crc")),
         Case("position stuck", ["stuck:Position@2-3"], "E2E cannot see it; the firmware's plausibility check (x "
              "against the integral of x') flags it within tens of ms: fail-safe output, running again after",
-             lambda o: _failsafe_and_recovery(o, "Fault", 3.0), after_s=3.6),
+             lambda o: _failsafe_and_recovery(o, NodeState.Fault.name, 3.0), after_s=3.6),
         Case("position biased 5 mm", ["offset:Position:by=0.005@2-5"], "no check can see a constant bias (its "
              "onset, a step, at most once): the firmware tracks the biased signal and the piston settles 5 mm "
              "off x_d", None, lockstep=True, duration_s=5.0, after_s=None),
@@ -255,11 +257,11 @@ def cases() -> list[Case]:
         Case("controller killed", ["kill:controller@2"], "the plant closes the valve 10 ms after the last command "
              "and keeps it closed", lambda o: _killed_controller(o), after_s=None),
         Case("plant killed", ["kill:plant@2"], "the controller goes fail-safe after 4 stale periods and stays",
-             lambda o: _failsafe_and_recovery(o, "FailSafe", None), after_s=None),
+             lambda o: _failsafe_and_recovery(o, NodeState.FailSafe.name, None), after_s=None),
         Case("controller stopped 100 ms", ["stop:controller@2:100"], "the plant closes the valve, runs again when "
              "the controller resumes", lambda o: _trip_and_recovery(o, 2.1)),
         Case("plant stopped 100 ms", ["stop:plant@2:100"], "the controller goes fail-safe while no sample comes, "
-             "runs again", lambda o: _failsafe_and_recovery(o, "FailSafe", 2.1)),
+             "runs again", lambda o: _failsafe_and_recovery(o, NodeState.FailSafe.name, 2.1)),
         Case("controller restarted", ["restart:controller@2"], "the plant closes the valve, then takes the fresh "
              "controller back from its second frame (its first is a counter gap)",
              lambda o: _restart(o, "controller"), after_s=None),

@@ -10,6 +10,7 @@ import cantools
 import numpy as np
 import pytest
 
+from firmware_sim.app import NodeState
 from hil.bus.codec import DEFAULT_DBC_PATH, load_database
 from hil.errors import HilError
 
@@ -214,6 +215,7 @@ def test_node_state_value_table(db):
         sig = db.get_message_by_name(name).get_signal_by_name("NodeState")
         assert {int(k): str(v) for k, v in sig.choices.items()} == {
             0: "Booting", 1: "Running", 2: "Fault", 3: "FailSafe", 4: "Stopped"}
+        assert {int(k): str(v) for k, v in sig.choices.items()} == {s.value: s.name for s in NodeState}
 
 
 @pytest.mark.parametrize("name", sorted(MESSAGES))

@@ -14,6 +14,7 @@ import time
 import can
 import pytest
 
+from firmware_sim.app import NodeState
 from hil.bus.codec import Codec
 from hil.nodes.controller import ControllerNode, ControllerNodeConfig
 from hil.nodes.plant import PlantNode, PlantNodeConfig
@@ -93,7 +94,7 @@ def test_plant_applies_a_command_from_its_receive_timestamp_inside_the_step(buse
     assert (u, t_sample, echo) == (pytest.approx(2.0, abs=1e-3), t0, counter)
     assert plant.timing.latency.summary()["max"] == pytest.approx(0.4e-3, abs=50e-6)
     plant._record(plant._step(ran=True))
-    assert plant.state == "Running" and plant.rows[-1][4] == pytest.approx(2.0, abs=1e-3)
+    assert plant.state == NodeState.Running and plant.rows[-1][4] == pytest.approx(2.0, abs=1e-3)
     assert plant.rows[-1][9] == counter  # the row of the sample's instant names it
 
 
@@ -155,7 +156,7 @@ def test_timer_controller_takes_the_newest_sample_only_while_it_is_young(buses):
     young = node._young_sample(period)
     assert young is not None
     node._control(0.0, young, period)
-    assert node.state == "Running" and node.rows[-1][10] == 1.0  # fresh
+    assert node.state == NodeState.Running and node.rows[-1][10] == 1.0  # fresh
     assert node._young_sample(period) is None, "a sample is used once"
     _sample(peer_bus, plant, node, period - 1.6e-3)  # older than the bound
     node._drain()

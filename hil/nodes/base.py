@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from firmware_sim.app import BOOTING, STOPPED
+from firmware_sim.app import NodeState
 
 from ..timing import IdleWindow, Pacer, TimingStats, background_threads_idle
 from .observer import NO_OBSERVER, LoopObserver
@@ -31,10 +31,8 @@ class NodeBase:
         self._heartbeat_name = f"{codec.node}Heartbeat"
         self.status_timer = CycleTimer(codec.cycle_time_s(f"{codec.node}Status"), step_s, cfg.lockstep)
         self.heartbeat_timer = CycleTimer(codec.cycle_time_s(self._heartbeat_name), step_s, cfg.lockstep)
-        choices = codec.message(self._heartbeat_name).get_signal_by_name("NodeState").choices
-        self.state_value = {str(name): value for value, name in choices.items()}
-        self.state_changes: list[tuple[float, str]] = [(0.0, BOOTING)]
-        self._reported_state = BOOTING
+        self.state_changes: list[tuple[float, str]] = [(0.0, NodeState.Booting.name)]  # (time, state name)
+        self._reported_state = NodeState.Booting
         self.rate = RateMeter(port, codec.bitrate)
         self.observer: LoopObserver = NO_OBSERVER  # a measurement tool's hook (hil.nodes.observer)
         self.work = TimingStats()  # real time: busy time of a loop step, waiting excluded
@@ -46,7 +44,7 @@ class NodeBase:
 
     # -- what a node gives ----------------------------------------------------------------------
 
-    state: str  # the node's state (NodeState of the DBC)
+    state: NodeState
     sim_time: float  # the node's time of the step it is at
 
     def _heartbeat_signals(self) -> dict:
@@ -64,14 +62,14 @@ class NodeBase:
         """Record and log a change of :attr:`state` at node time ``t``."""
         if self.state != self._reported_state:
             self._reported_state = self.state
-            self.state_changes.append((t, self.state))
-            self.tel.state(self.KIND, int(round(t * 1e9)), self.state)
+            self.state_changes.append((t, self.state.name))
+            self.tel.state(self.KIND, int(round(t * 1e9)), self.state.name)
 
     def _heartbeat(self) -> None:
-        self.port.send(self._heartbeat_name, {"NodeState": self.state_value[self.state], **self._heartbeat_signals()})
+        self.port.send(self._heartbeat_name, {"NodeState": int(self.state), **self._heartbeat_signals()})
 
     def run(self) -> None:
-        self.tel.state(self.KIND, 0, BOOTING)
+        self.tel.state(self.KIND, 0, NodeState.Booting.name)
         start = self.clock()
         try:
             if self.cfg.lockstep:
@@ -81,7 +79,7 @@ class NodeBase:
         finally:
             self.loop_wall_s = self.clock() - start
             self._finish()
-            self.state = STOPPED
+            self.state = NodeState.Stopped
             self._note_state(self.sim_time)
             self._heartbeat()
 
@@ -105,7 +103,7 @@ class NodeBase:
         return {
             "node": self.KIND,
             "mode": "lockstep" if self.cfg.lockstep else "realtime",
-            "state": self.state,
+            "state": self.state.name,
             "state_changes": self.state_changes,
             "loop_wall_s": self.loop_wall_s,
             "work_s": self.work.summary(),

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware_sim.app import BOOTING, FAILSAFE, FAULT, FirmwareApp, FirmwareConfig
+from firmware_sim.app import FirmwareApp, FirmwareConfig, NodeState
 
 from ..bus.codec import Codec
 from ..errors import NodeFailure
@@ -109,11 +109,11 @@ class ControllerNode(TimingModels, NodeBase):
         self._origin = telemetry.group(CONTROLLER, (ORIGIN_SIGNAL,))
 
     @property
-    def state(self) -> str:
+    def state(self) -> NodeState:
         return self.app.state
 
     @state.setter
-    def state(self, value: str) -> None:
+    def state(self, value: NodeState) -> None:
         self.app.state = value
 
     @property
@@ -187,7 +187,7 @@ class ControllerNode(TimingModels, NodeBase):
             app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], counter, t_sample)
             self._used = sample
             self._frames_since_run = 0
-        elif self.app.state != BOOTING:
+        elif self.app.state != NodeState.Booting:
             self.stale_periods += 1
         cmd = app.update(t_ref)
         self.port.send("ValveCommand", {"ValveVoltage": cmd.u, "SensorCounter": cmd.sensor_counter})
@@ -208,10 +208,10 @@ class ControllerNode(TimingModels, NodeBase):
             nan = math.nan
             self.rows.append((t_ref, nan, nan, nan, cmd.reference[0], cmd.u, nan, nan, nan, float(cmd.sensor_counter),
                               fresh, arrival, taken, now - arrival))
-        if app.state != self._reported_state and app.state == FAILSAFE:
+        if app.state != self._reported_state and app.state == NodeState.FailSafe:
             LOG.warning("controller: no valid sensor sample for %d periods: fail-safe output %.2f V",
                         self.cfg.stale_after_periods, self.cfg.failsafe_voltage_v)
-        elif app.state != self._reported_state and app.state == FAULT:
+        elif app.state != self._reported_state and app.state == NodeState.Fault:
             pl = app.plausibility
             LOG.warning("controller: the sensor's signals disagree (x against the integral of x': %.3f mm off, "
                         "x' against the integral of x'': %.2f mm/s off): fail-safe output %.2f V",
@@ -243,7 +243,8 @@ class ControllerNode(TimingModels, NodeBase):
         """One line for the terminal (hil.nodes.status)."""
         age = self.sample_age
         p50, p99 = age.percentile(50), age.percentile(99)
-        return (f"controller {self.app.state:8s} t {self.t_ref:7.2f} s  sample age p50/p99 {_us(p50)}/{_us(p99)} us  "
+        return (f"controller {self.app.state.name:8s} t {self.t_ref:7.2f} s  "
+                f"sample age p50/p99 {_us(p50)}/{_us(p99)} us  "
                 f"stale periods {self.stale_periods}  fail-safes {self.app.stale_events}  "
                 f"plausibility faults {self.app.plausibility_events}")
 

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware_sim.app import BOOTING, FAILSAFE, RUNNING
+from firmware_sim.app import NodeState
 
 from ..bus.codec import Codec
 from ..errors import NodeFailure
@@ -92,7 +92,7 @@ class PlantNode(NodeBase):
         self.timing = CommandTiming(self.T, cfg.miss_tolerance_s, budget,
                                     on_miss=self._missed)
         self.watchdog = CommandWatchdog(cfg.watchdog_periods * self.T, self.h)
-        self.state = BOOTING
+        self.state = NodeState.Booting
         self.origin: float | None = None  # real time: clock time of sim time 0
         self.controller_state: int | None = None
         self.rows = RowLog(RECORD_COLUMNS)
@@ -146,7 +146,7 @@ class PlantNode(NodeBase):
         t, lat = self.timing, self.timing.latency
         periods = max(1, t.control_periods)
         p50, p99 = lat.percentile(50), lat.percentile(99)
-        return (f"plant {self.state:8s} t {self.plant.t:7.2f} s  latency p50/p99 {_us(p50)}/{_us(p99)} us  "
+        return (f"plant {self.state.name:8s} t {self.plant.t:7.2f} s  latency p50/p99 {_us(p50)}/{_us(p99)} us  "
                 f"misses {t.deadline_misses} ({100 * t.deadline_misses / periods:.2f} %)  "
                 f"watchdog trips {len(self.watchdog.trips)}")
 
@@ -191,7 +191,7 @@ class PlantNode(NodeBase):
 
     # ------------------------------------------------------------------ one step
 
-    def _set_state(self, state: str, t: float) -> None:
+    def _set_state(self, state: NodeState, t: float) -> None:
         self.state = state
         self._note_state(t)
 
@@ -208,12 +208,12 @@ class PlantNode(NodeBase):
             wd.trip(max(close, t0))
             LOG.warning("plant: no valid command for %.1f ms: valve driven to 0 V (fail-safe)",
                         wd.trips[-1]["since_last_command_ms"])
-            self._set_state(FAILSAFE, max(close, t0))
+            self._set_state(NodeState.FailSafe, max(close, t0))
         for te, _ in applied:
             if wd.commanded(te):
                 LOG.warning("plant: commands are back: leaving fail-safe")
-            if self.state != RUNNING:
-                self._set_state(RUNNING, te)
+            if self.state != NodeState.Running:
+                self._set_state(NodeState.Running, te)
         if self._sensors is not None:
             self._reading = self._sensors.read(plant.steps, plant.sensors())
         counter, sent = self._sample
@@ -245,7 +245,7 @@ class PlantNode(NodeBase):
             self._heartbeat()
 
     def _heartbeat_signals(self) -> dict:
-        return {"StaleSensorFault": 0, "CommandTimeoutFault": 1 if self.state == FAILSAFE else 0,
+        return {"StaleSensorFault": 0, "CommandTimeoutFault": 1 if self.state == NodeState.FailSafe else 0,
                 "DeadlineMisses": min(self.timing.deadline_misses, 0xFFFF),
                 "RejectedFrames": min(self.port.codec.stats.rejected, 0xFFFF)}
 
@@ -335,7 +335,7 @@ class PlantNode(NodeBase):
 
     def _finish(self) -> None:
         self._account()
-        stopped = self.controller_state == self.state_value.get("Stopped")
+        stopped = self.controller_state == NodeState.Stopped
         self.timing.finish(self.plant.t, peer_stopped=stopped)
 
     # ------------------------------------------------------------------ results

@@ -26,10 +26,19 @@ import can
 from firmware_sim.app import FirmwareApp, FirmwareConfig
 
 from .bus.codec import Codec, load_database
+from .bus.quantities import (
+    COMMAND,
+    SENSORS,
+    command_answers,
+    command_signals,
+    command_voltage,
+    sample_counter,
+    sensor_values,
+)
 from .errors import HilError
 
 TIMINGS = ("auto", "lockstep", "recorded")
-PLANT_MESSAGES = ("PlantSensors", "PlantStatus", "PlantHeartbeat")
+PLANT = "Plant"  # the DBC node whose frames --to-bus plays by default
 
 
 @dataclass
@@ -65,7 +74,7 @@ def read_trace(path: Path) -> list[can.Message]:
 def _pairs(trace: list[can.Message], db) -> tuple[list, list, dict]:
     """The decoded samples (message, signals) and commands (message, signals), and the rejections."""
     as_controller, as_plant = Codec("Controller", db=db), Codec("Plant", db=db)
-    sensors_id, command_id = as_plant.frame_id("PlantSensors"), as_plant.frame_id("ValveCommand")
+    sensors_id, command_id = as_plant.frame_id(SENSORS), as_plant.frame_id(COMMAND)
     samples, commands = [], []
     for msg in trace:
         if msg.arbitration_id == sensors_id and not msg.is_extended_id:
@@ -87,9 +96,9 @@ def _answered(samples: list, commands: list) -> list[tuple[int, tuple]]:
     out, j, last_with = [], 0, {}
     for cmd in commands:
         while j < len(samples) and samples[j][0].timestamp <= cmd[0].timestamp:
-            last_with[int(samples[j][1]["E2E_Counter"])] = j
+            last_with[sample_counter(samples[j][1])] = j
             j += 1
-        i = last_with.get(int(cmd[1]["SensorCounter"]))
+        i = last_with.get(command_answers(cmd[1]))
         if i is not None:
             out.append((i, cmd))
     return out
@@ -116,26 +125,26 @@ def replay_trace(path: Path, scenario, law: str | None = None, timing: str = "au
     for n, (i, (_, cmd)) in enumerate(answered):
         smsg, sig = samples[i]
         t = i * T if timing == "lockstep" else smsg.timestamp - t0
-        app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], int(sig["E2E_Counter"]), t)
+        app.on_sensors(*sensor_values(sig), sample_counter(sig), t)
         out = app.update(t)
-        frame = encoder.encode("ValveCommand", {"ValveVoltage": out.u, "SensorCounter": out.sensor_counter})
+        frame = encoder.encode(COMMAND, command_signals(out.u, out.sensor_counter))
         decoder.reset_sequence()
-        replayed = decoder.decode(frame)[1]["ValveVoltage"] if frame is not None else math.nan
-        diff = abs(replayed - cmd["ValveVoltage"])
+        replayed = command_voltage(decoder.decode(frame)[1]) if frame is not None else math.nan
+        diff = abs(replayed - command_voltage(cmd))
         result.compared += 1
         result.max_difference_v = max(result.max_difference_v, diff)
         if result.first_divergence is None and not diff <= tolerance_v:
-            result.first_divergence = {"index": n, "t_s": t, "recorded_v": cmd["ValveVoltage"],
-                                       "replayed_v": replayed, "sensor_counter": int(cmd["SensorCounter"])}
+            result.first_divergence = {"index": n, "t_s": t, "recorded_v": command_voltage(cmd),
+                                       "replayed_v": replayed, "sensor_counter": command_answers(cmd)}
     return result
 
 
-def play_to_bus(path: Path, bus: can.BusABC, messages: tuple[str, ...] | None = PLANT_MESSAGES,
+def play_to_bus(path: Path, bus: can.BusABC, sender: str | None = PLANT,
                 dbc: Path | None = None, sleep=time.sleep, clock=time.perf_counter) -> int:
-    """Send the trace's frames (``messages`` by name, or all with None) at their recorded spacing;
-    the count sent."""
+    """Send the trace's frames of the messages ``sender`` sends in the DBC (all frames with None)
+    at their recorded spacing; the count sent."""
     db = load_database(dbc)
-    ids = None if messages is None else {db.get_message_by_name(m).frame_id for m in messages}
+    ids = None if sender is None else {m.frame_id for m in db.messages if sender in m.senders}
     trace = [m for m in read_trace(path) if ids is None or (m.arbitration_id in ids and not m.is_extended_id)]
     if not trace:
         return 0

@@ -242,3 +242,17 @@ def test_scaling_round_trip_within_half_step(db, name):
             for other, v in base.items():
                 if other != sig.name:
                     assert decoded[other] == pytest.approx(v, abs=1e-12)
+
+
+def test_the_quantity_map_names_the_dbc_signals_with_their_units(db):
+    from hil.bus import quantities as q
+
+    sensors = db.get_message_by_name(q.SENSORS)
+    assert [(s.name, s.unit) for s in sensors.signals if s.unit] == list(q.SENSOR_SIGNALS)
+    command = db.get_message_by_name(q.COMMAND)
+    assert command.get_signal_by_name(q.VOLTAGE[0]).unit == q.VOLTAGE[1]
+    assert command.get_signal_by_name(q.ANSWERS).maximum == 15  # an E2E counter's range
+    assert q.sensor_values(q.sensor_signals(0.1, -0.2, 3.0)) == (0.1, -0.2, 3.0)
+    sig = q.command_signals(1.5, 7)
+    assert set(sig) == {s.name for s in command.signals} - {"E2E_CRC", "E2E_Counter"}
+    assert (q.command_voltage(sig), q.command_answers(sig)) == (1.5, 7)

@@ -40,7 +40,7 @@ def add_subparser(subparsers) -> None:
 
 def run(args) -> int:
     from ..errors import HilError
-    from ..replay import play_to_bus, replay_trace
+    from ..replay import PLANT, play_to_bus, replay_trace
     from ..scenario import load_scenario
     from ..verdict import EXIT_OK, EXIT_VERDICT
 
@@ -51,8 +51,7 @@ def run(args) -> int:
         cfg = bus_config_from_args(args)
         bus = open_bus(cfg, allow_network=args.allow_network)
         try:
-            sent = play_to_bus(args.trace, bus, None if args.all_frames else ("PlantSensors", "PlantStatus",
-                                                                              "PlantHeartbeat"), args.dbc)
+            sent = play_to_bus(args.trace, bus, None if args.all_frames else PLANT, args.dbc)
         finally:
             bus.shutdown()
         print(f"played {sent} frames of {args.trace} onto {cfg.describe()}")

@@ -24,6 +24,7 @@ import numpy as np
 from firmware_sim.app import FirmwareApp, FirmwareConfig, NodeState
 
 from ..bus.codec import Codec
+from ..bus.quantities import COMMAND, SENSORS, command_signals, sample_counter, sensor_signals, sensor_values
 from ..errors import NodeFailure
 from ..record import RowLog, write_columns_csv
 from ..scenario import Scenario
@@ -43,7 +44,7 @@ LOG = logging.getLogger(__name__)
 
 # ``sample_arrival``: the receive timestamp of the sample used, on this node's clock;
 # ``sample_taken``: when this node took it in; ``sample_age``: from its arrival to the law's run.
-RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "x_d", "u", "u_hat", "d_hat", "e", "sensor_counter", "fresh",
+STEP_LOG_COLUMNS = ("t", "x", "x_dot", "x_ddot", "x_d", "u", "u_hat", "d_hat", "e", "sensor_counter", "fresh",
                   "sample_arrival", "sample_taken", "sample_age")
 # ``hil controller --export``: the firmware's own view, one row per control period.
 EXPORT_COLUMNS = ("t", "x", "x_d", "u", "u_hat", "d_hat", "e")
@@ -85,14 +86,14 @@ class ControllerNode(TimingModels, NodeBase):
             stale_after_periods=cfg.stale_after_periods, failsafe_voltage_v=cfg.failsafe_voltage_v))
         self.T = s.control_dt
         self.n_steps = int(round(cfg.duration_s / self.T))
-        cycle = port.codec.cycle_time_s("PlantSensors")
+        cycle = port.codec.cycle_time_s(SENSORS)
         self.every = max(1, round(self.T / cycle))  # sensor frames per control period
         self.max_age = cfg.max_sample_age_s if cfg.max_sample_age_s is not None else cycle + SAMPLE_MARGIN_S
         default_spin = TIMER_SPIN_S if cfg.trigger == "timer" else SAMPLE_SPIN_S
         self.spin_s = cfg.spin_s if cfg.spin_s is not None else default_spin
         self.origin: float | None = None  # real time: clock time of reference time 0
         self.t_ref = 0.0
-        self.rows = RowLog(RECORD_COLUMNS)
+        self.rows = RowLog(STEP_LOG_COLUMNS)
         self.steps_done = 0
         self.overruns = 0  # periods whose work ran past the next period's start
         self.skipped_periods = 0  # periods skipped in host stalls
@@ -125,8 +126,8 @@ class ControllerNode(TimingModels, NodeBase):
     def _handle(self, decoded) -> bool:
         """Take in one accepted frame; True when it is a sensor frame that triggers a period."""
         name, sig = decoded
-        if name == "PlantSensors":
-            self._newest = (sig, int(sig["E2E_Counter"]), self.port.arrival(), self.clock())
+        if name == SENSORS:
+            self._newest = (sig, sample_counter(sig), self.port.arrival(), self.clock())
             self._frames_since_run += 1
             return self._frames_since_run >= self.every or self.origin is None
         if name == "PlantHeartbeat":
@@ -155,22 +156,21 @@ class ControllerNode(TimingModels, NodeBase):
         """
         db = self.port.codec.db
         plant_side, own_side = Codec("Plant", db=db), Codec("Controller", db=db)
-        signals = ("Position", "Velocity", "Acceleration")
-        blank = {k: 0.0 for k in signals}
+        blank = sensor_signals(0.0, 0.0, 0.0)
 
         def rehearse() -> None:
             if drain and self.port.drain(self._handle, limit=1):
                 return
             sample = self._newest[0] if self._newest is not None else blank
-            frame = plant_side.encode("PlantSensors", {k: sample[k] for k in signals})
+            frame = plant_side.encode(SENSORS, sensor_signals(*sensor_values(sample)))
             own_side.reset_sequence()
             decoded = own_side.decode(frame) if frame is not None else None
             app = copy.copy(self.app)
             if decoded is not None:
                 sig = decoded[1]
-                app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], int(sig["E2E_Counter"]))
+                app.on_sensors(*sensor_values(sig), sample_counter(sig))
             cmd = app.update(self.t_ref)
-            own_side.encode("ValveCommand", {"ValveVoltage": cmd.u, "SensorCounter": cmd.sensor_counter})
+            own_side.encode(COMMAND, command_signals(cmd.u, cmd.sensor_counter))
 
         return rehearse
 
@@ -184,13 +184,13 @@ class ControllerNode(TimingModels, NodeBase):
             sig, counter, arrival, _ = sample
             # taken when it arrived, on the reference time scale (lockstep: the period's time)
             t_sample = arrival - self.origin if self.origin is not None else t_ref
-            app.on_sensors(sig["Position"], sig["Velocity"], sig["Acceleration"], counter, t_sample)
+            app.on_sensors(*sensor_values(sig), counter, t_sample)
             self._used = sample
             self._frames_since_run = 0
         elif self.app.state != NodeState.Booting:
             self.stale_periods += 1
         cmd = app.update(t_ref)
-        self.port.send("ValveCommand", {"ValveVoltage": cmd.u, "SensorCounter": cmd.sensor_counter})
+        self.port.send(COMMAND, command_signals(cmd.u, cmd.sensor_counter))
         if sample is not None:
             self.sample_age.add(max(now - sample[2], 0.0))
         y, diag = cmd.sensors, cmd.diagnostics

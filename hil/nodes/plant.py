@@ -30,6 +30,7 @@ import numpy as np
 from firmware_sim.app import NodeState
 
 from ..bus.codec import Codec
+from ..bus.quantities import COMMAND, SENSORS, command_answers, command_signals, command_voltage, sensor_signals
 from ..errors import NodeFailure
 from ..plant.model import Plant, PlantState
 from ..plant.timed import TimedValve
@@ -47,7 +48,11 @@ LOG = logging.getLogger(__name__)
 # Columns of the plant's step log. Row j: the state at the step's start t (the sample of
 # that instant, with its alive counter and the clock time it was sent, if one was), and the
 # voltage in force at the step's end with its true d(u); ``commands`` took effect in the step.
-RECORD_COLUMNS = ("t", "x", "x_dot", "x_ddot", "u", "d", "p_s", "p_l", "commands", "sample_counter", "sample_sent")
+STEP_LOG_COLUMNS = ("t", "x", "x_dot", "x_ddot", "u", "d", "p_s", "p_l", "commands", "sample_counter", "sample_sent")
+# The columns the physics telemetry group (PLANT_PHYSICS, in its order) logs of each row.
+PHYSICS_COLUMNS = ("x", "x_dot", "x_ddot", "u", "d", "p_s", "p_l")
+_PHYSICS = slice(STEP_LOG_COLUMNS.index(PHYSICS_COLUMNS[0]), STEP_LOG_COLUMNS.index(PHYSICS_COLUMNS[-1]) + 1)
+assert STEP_LOG_COLUMNS[_PHYSICS] == PHYSICS_COLUMNS and len(PHYSICS_COLUMNS) == len(PLANT_PHYSICS)
 # One row per command received: when it took effect, its voltage, the sample it answers.
 COMMAND_COLUMNS = ("command_t", "command_u", "command_t_sample", "command_echo")
 
@@ -95,7 +100,7 @@ class PlantNode(NodeBase):
         self.state = NodeState.Booting
         self.origin: float | None = None  # real time: clock time of sim time 0
         self.controller_state: int | None = None
-        self.rows = RowLog(RECORD_COLUMNS)
+        self.rows = RowLog(STEP_LOG_COLUMNS)
         self.commands = RowLog(COMMAND_COLUMNS)
         self._arrived: list[tuple] = []  # commands scheduled, not yet accounted for
         self._sample = (-1.0, math.nan)  # counter and send time of the sample of the present instant
@@ -115,8 +120,8 @@ class PlantNode(NodeBase):
 
     def _handle(self, decoded) -> None:
         name, sig = decoded
-        if name == "ValveCommand":
-            echo = int(sig["SensorCounter"])
+        if name == COMMAND:
+            echo = command_answers(sig)
             if self.cfg.lockstep:
                 t_sample = self.timing.sample_time(echo)  # the newest sample of that counter
                 t = self.plant.t if t_sample is None else t_sample + self.cfg.latency_s
@@ -124,7 +129,7 @@ class PlantNode(NodeBase):
                 t = self.port.arrival() - self.origin
             else:  # before the loop began: at once
                 t = self.plant.t
-            u = sig["ValveVoltage"]
+            u = command_voltage(sig)
             self._arrived.append((t, echo, self.valve.schedule(t, u), u))
             self._echo = echo
         elif name == "ControllerHeartbeat":
@@ -153,7 +158,7 @@ class PlantNode(NodeBase):
     def _publish_sensors(self) -> int | None:
         x, v, a = self.plant.sensors() if self._sensors is None else self._reading
         sent = self.clock()
-        msg = self.port.send("PlantSensors", {"Position": x, "Velocity": v, "Acceleration": a})
+        msg = self.port.send(SENSORS, sensor_signals(x, v, a))
         if msg is None:
             return None
         c = self.port.last_counter(msg)
@@ -179,9 +184,9 @@ class PlantNode(NodeBase):
                 return
             plant = copy.copy(self.plant)
             x, v, a = plant.sensors()
-            own_side.encode("PlantSensors", {"Position": x, "Velocity": v, "Acceleration": a})
+            own_side.encode(SENSORS, sensor_signals(x, v, a))
             u = self.valve.u
-            frame = controller_side.encode("ValveCommand", {"ValveVoltage": u, "SensorCounter": 0})
+            frame = controller_side.encode(COMMAND, command_signals(u, 0))
             own_side.reset_sequence()
             if frame is not None:
                 own_side.decode(frame)
@@ -227,7 +232,7 @@ class PlantNode(NodeBase):
 
     def _record(self, row: tuple) -> None:
         self.rows.append(row)
-        self._phys.append(int(round(row[0] * 1e9)), row[1:8])  # x, x', x'', u, d, P_s, P_L
+        self._phys.append(int(round(row[0] * 1e9)), row[_PHYSICS])
 
     def _periodic(self, now: float) -> None:
         t = self.plant.t
@@ -315,7 +320,7 @@ class PlantNode(NodeBase):
         """Receive until the command echoing ``counter`` arrives or ``deadline``; True if it came."""
         def got(decoded) -> bool:
             self._handle(decoded)
-            return decoded[0] == "ValveCommand" and self._echo == counter
+            return decoded[0] == COMMAND and self._echo == counter
 
         return self.port.wait_for(got, deadline, self.cfg.busy_poll)
 

@@ -35,7 +35,10 @@ WALL_TIMELINE = "wall_time"
 STATE = "state"
 """Signal name of a node's state text (``/plant/state``, ``/controller/state``)."""
 
-PLANT_SIGNALS: tuple[str, ...] = (
+# The groups the nodes log, each appended as one row: the plant's physics at every plant step,
+# the controller's law at every period, and both nodes' timing and bus counters at their status
+# cycle. A row's values are in the order of its group's signals.
+PLANT_PHYSICS: tuple[str, ...] = (
     "position/x",
     "velocity/x_dot",
     "acceleration/x_ddot",
@@ -43,6 +46,8 @@ PLANT_SIGNALS: tuple[str, ...] = (
     "valve/d_true",
     "supply/P_s",
     "load/P_L",
+)
+PLANT_TIMING: tuple[str, ...] = (
     "timing/latency",
     "timing/jitter",
     "timing/deadline_misses",
@@ -50,26 +55,22 @@ PLANT_SIGNALS: tuple[str, ...] = (
     "bus/load_percent",
     "bus/rejected",
 )
-
-CONTROLLER_SIGNALS: tuple[str, ...] = (
+CONTROLLER_MAIN: tuple[str, ...] = (
     "reference/x_d",
     "command/u",
     "estimate/u_hat",
     "estimate/d_hat",
     "error/e",
     "error/tracking",
+)
+CONTROLLER_TIMING: tuple[str, ...] = (
     "timing/jitter",
     "timing/overruns",
     "bus/frames_per_s",
     "bus/rejected",
 )
-
-
-# Groups the nodes log (slices of the tuples above, by name).
-PLANT_PHYSICS = PLANT_SIGNALS[:7]
-PLANT_TIMING = PLANT_SIGNALS[7:]
-CONTROLLER_MAIN = CONTROLLER_SIGNALS[:6]
-CONTROLLER_TIMING = CONTROLLER_SIGNALS[6:]
+PLANT_SIGNALS = PLANT_PHYSICS + PLANT_TIMING
+CONTROLLER_SIGNALS = CONTROLLER_MAIN + CONTROLLER_TIMING
 
 # Which sample is which, so that a reader can join the two nodes' rows as ``hil demo`` does
 # (:mod:`hil.join`): the plant logs each sample it sends (alive counter, clock time of the send),

@@ -69,11 +69,6 @@ class FirmwareApp:
         self._periods_without_sample = 0
 
     @property
-    def sensor_fault(self) -> bool:
-        """The sensor's signals disagree (a plausibility fault)."""
-        return self.plausibility.fault
-
-    @property
     def plausibility_events(self) -> int:
         return self.plausibility.trips
 

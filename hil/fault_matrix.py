@@ -33,12 +33,11 @@ T = 2.5e-3
 
 @dataclass
 class Outcome:
-    """What a case's run left: both reports, both records, what the process faults did."""
+    """What a case's run left: both reports, the plant's step log, what the process faults did."""
 
     plant: dict | None  # None: the plant was killed and left no report
     controller: dict | None
-    plant_rec: dict | None
-    controller_rec: dict | None
+    plant_rec: dict | None  # the plant's step log
     process_faults: list[dict]
     trajectory: object
 
@@ -333,11 +332,11 @@ def _run(scenario, scenario_ref, bus, duration, lockstep, plant_args, controller
         if not res.reports:
             return None, res.failures
         try:
-            recs = {k: dict(np.load(Path(d) / f"{k}.npz")) for k in res.reports}
+            recs = {k: dict(np.load(Path(d) / f"{k}.npz")) for k in res.reports if k == "plant"}
         except OSError:
             return None, res.failures
-    return Outcome(res.reports.get("plant"), res.reports.get("controller"), recs.get("plant"), recs.get("controller"),
-                   res.process_faults, scenario.trajectory()), res.failures
+    return Outcome(res.reports.get("plant"), res.reports.get("controller"), recs.get("plant"), res.process_faults,
+                   scenario.trajectory()), res.failures
 
 
 def baselines(scenario, scenario_ref, bus, duration: float = 5.0, dbc: Path | None = None) -> dict[bool, Outcome]:

@@ -22,7 +22,6 @@ PANEL_FILES = {  # title -> file suffix
     "Tracking error": "error",
     "Convergence of d_hat(u_hat) to d(u)": "deadzone",
 }
-PANELS = tuple(PANEL_FILES.values())
 
 
 def _slug(label: str) -> str:

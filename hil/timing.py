@@ -257,10 +257,6 @@ class Pacer:
         """Clock time of grid point ``tick``."""
         return self.start + tick * self.period_s
 
-    @property
-    def next_deadline(self) -> float:
-        return self.start + (self.tick + 1) * self.period_s
-
     def wait(self) -> int:
         """Wait for the next deadline; return how many periods were skipped (0 normally)."""
         clock = self._clock
@@ -323,9 +319,6 @@ class Pacer:
         self._wall_mark, self._cpu_mark = now, cpu
         return skipped
 
-    def now_tick(self) -> int:
-        """Index of the latest grid point at or before the current clock time."""
-        return int((self._clock() - self.start) // self.period_s)
 
 
 def try_realtime_priority(priority: int = 10) -> bool:

@@ -121,7 +121,10 @@ def test_sweep_outputs_agree_and_match_the_scalar_runs(tmp_path):
     assert list(rows[0])[:6] == ["run", "law", "plant.dead_zone_left_v", "plant.dead_zone_right_v",
                                  "trajectory.angular_frequency_rad_s", "plant.total_mass_kg"]
     assert all(x["diverged"] == "False" and float(x["rms_2nd_m"]) > 0 for x in rows)
-    summary = json.loads((tmp_path / "out" / "summary.json").read_text())["laws"]
+    whole = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert (whole["spec"], whole["runs"]) == (str(spec_path), 8)
+    assert whole["base"] == "paper-constant"
+    summary = whole["laws"]
     for law in ("fuzzy", "pid"):
         rms = sorted(float(x["rms_2nd_m"]) for x in rows if x["law"] == law)
         assert summary[law]["runs"] == 8

@@ -193,12 +193,12 @@ def test_arguments_and_child_args_round_trip(tmp_path):
     assert opts.app_id == APP_ID and opts.send_blueprint
     assert telemetry_options(parser.parse_args([])).specs == []
 
-    with TelemetrySession.for_parent([f"save={tmp_path / 'run.rrd'}"], notify=lambda m: None) as session:
+    with TelemetrySession([f"save={tmp_path / 'run.rrd'}"], notify=lambda m: None) as session:
         opts = telemetry_options(parser.parse_args(session.child_args()))
         assert opts.recording_id == session.recording_id and opts.app_id == APP_ID
         assert not opts.send_blueprint
         assert parse_sink_specs(opts.specs) == [SinkSpec("part", path=session.part_dir)]
-    off = TelemetrySession.for_parent(["off"])
+    off = TelemetrySession(["off"])
     assert off.child_args()[:2] == ["--rerun", "off"]
     off.finish()
 
@@ -437,7 +437,7 @@ def test_two_children_save_one_file(tmp_path):
     out = tmp_path / "runs" / "demo.rrd"
     copy = tmp_path / "copy.rrd"
     messages = []
-    with TelemetrySession.for_parent([f"save={out}", f"save={copy}"], notify=messages.append) as session:
+    with TelemetrySession([f"save={out}", f"save={copy}"], notify=messages.append) as session:
         assert session.part_dir.is_dir()
         run_children(session)
     assert out.is_file() and copy.is_file()
@@ -452,7 +452,7 @@ def test_two_children_save_one_file(tmp_path):
 
 def test_merge_with_in_process_nodes(tmp_path):
     out = tmp_path / "mixed.rrd"
-    with TelemetrySession.for_parent([f"save={out}"], notify=lambda m: None) as session:
+    with TelemetrySession([f"save={out}"], notify=lambda m: None) as session:
         run_children(session, rows=50, nodes=("plant",))
         tel = session.open("controller")  # a node in the parent process, as in `hil simulate`
         g = tel.group("controller", ["reference/x_d", "estimate/d_hat"])
@@ -497,7 +497,7 @@ ALL_ENTITIES = ("/plant/position/x", "/plant/valve/d_true", "/controller/referen
 @pytest.mark.skipif(find_rerun_binary() is None, reason="needs the rerun CLI")
 def test_serve_two_children_one_recording_and_a_file(tmp_path):
     out = tmp_path / "served.rrd"
-    session = TelemetrySession.for_parent(["serve", f"save={out}"], notify=lambda m: None)
+    session = TelemetrySession(["serve", f"save={out}"], notify=lambda m: None)
     try:
         (server,) = session.servers
         assert all(ip == "127.0.0.1" for ip, _ in _listening(server.pid)), _listening(server.pid)
@@ -529,7 +529,7 @@ def test_spawn_children_connect_to_the_started_viewer(tmp_path):
     def stand_in(binary, port):
         return [binary, "--serve-grpc", "--port", str(port), "--bind", "127.0.0.1", "--save", str(received)]
 
-    session = TelemetrySession.for_parent(["spawn"], viewer_argv=stand_in, viewer_port=port,
+    session = TelemetrySession(["spawn"], viewer_argv=stand_in, viewer_port=port,
                                           notify=lambda m: None)
     viewer = session.viewer_process
     try:
@@ -561,7 +561,7 @@ KILLED = textwrap.dedent(r"""
 
 def test_killed_child_keeps_what_it_flushed(tmp_path):
     out = tmp_path / "killed.rrd"
-    with TelemetrySession.for_parent([f"save={out}"], notify=lambda m: None) as session:
+    with TelemetrySession([f"save={out}"], notify=lambda m: None) as session:
         part = [a for a in session.child_args() if a.startswith("part=")][0]
         p = subprocess.Popen([sys.executable, "-c", KILLED, part, session.recording_id], cwd=REPO, env=child_env(),
                              stdout=subprocess.PIPE, text=True)
@@ -600,7 +600,7 @@ def test_connect_two_children_to_a_running_viewer(tmp_path):
                             "--save", str(received)], "running-viewer")
     try:
         viewer.wait_listening(port)
-        with TelemetrySession.for_parent([f"connect={port}"], notify=lambda m: None) as session:
+        with TelemetrySession([f"connect={port}"], notify=lambda m: None) as session:
             assert session.viewer_process is None and not session.servers
             run_children(session)
         assert viewer.alive(), "a viewer the session did not start is left alone"
@@ -614,7 +614,7 @@ def test_connect_two_children_to_a_running_viewer(tmp_path):
 def test_relative_save_path_and_children_elsewhere(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "elsewhere").mkdir()
-    with TelemetrySession.for_parent(["save=rel/run.rrd"], notify=lambda m: None) as session:
+    with TelemetrySession(["save=rel/run.rrd"], notify=lambda m: None) as session:
         assert session.part_dir.is_absolute()
         procs = [subprocess.Popen([sys.executable, "-c", CHILD, node, "--rows", "50", *session.child_args()],
                                   cwd=tmp_path / "elsewhere", env=child_env()) for node in ("plant", "controller")]

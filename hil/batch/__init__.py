@@ -109,7 +109,7 @@ def make_chunks(runs: Sequence[tuple[object, str]], duration_s: float | None = N
         rows.append(r)
         centres.append(c)
         seeds.append(s)
-        groups.setdefault(group_key(scenario, law, duration_s), []).append(i)
+        groups.setdefault(group_key(scenario, duration_s), []).append(i)
     traced = set(trace)
     chunks = []
     for (plant_dt, control_dt, substeps, n_control, _), members in groups.items():

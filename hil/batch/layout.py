@@ -71,7 +71,8 @@ class Group:
         return (self.plant_dt, self.control_dt, self.substeps, self.n_control, self.centres.shape[1])
 
 
-def group_key(scenario, law: str, duration_s: float | None) -> tuple:
+def group_key(scenario, duration_s: float | None) -> tuple:
+    """Runs of one key share a chunk: the same grids, length and number of fuzzy rules (any law)."""
     spec = scenario.spec
     duration = spec.run.duration_s if duration_s is None else duration_s
     n = int(round(duration / scenario.control_dt))

@@ -36,9 +36,6 @@ from hil.errors import BusConfigError
 
 from .safety import INTERFACE_LOCAL_GROUP, PYTHON_CAN_DEFAULT_GROUP, UDP_MULTICAST, check_safety
 
-#: python-can's own udp_multicast default port.
-PYTHON_CAN_DEFAULT_PORT = 43113
-
 #: Options the udp_multicast interface understands. Anything else would be ignored silently by
 #: python-can (a typo in ``port`` would put two runs on the same default port), so it is refused.
 #: ``bitrate``/``data_bitrate`` are accepted and ignored because python-can's CAN_BITRATE applies

@@ -103,7 +103,6 @@ class _Bar:
     def __init__(self, duration: float, lockstep: bool) -> None:
         from tqdm import tqdm
 
-        self._lockstep = lockstep
         self._bar = tqdm(total=None if lockstep else round(duration, 1), desc="hil demo", unit="s", leave=False,
                          bar_format="{desc}: {n:.1f} s wall" if lockstep else
                          "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s")
@@ -136,7 +135,7 @@ def run(args) -> int:
     controller_args += controller_faults
     if args.max_sample_age is not None:
         controller_args += ["--max-sample-age", repr(args.max_sample_age * 1e3)]
-    with TelemetrySession.for_parent(args.rerun) as session:
+    with TelemetrySession(args.rerun) as session:
         opts = DemoOptions(scenario=scenario, scenario_ref=args.scenario, duration_s=duration, bus=bus,
                            allow_network=args.allow_network, lockstep=args.lockstep,
                            law=args.law, dbc=args.dbc, realtime_priority=args.realtime_priority,

@@ -82,7 +82,7 @@ def _write(path: Path | None, write) -> None:
         raise HilError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
-def node_faults(kind: str, texts: list[str], codec: Codec) -> list[FaultSpec]:
+def node_faults(texts: list[str], codec: Codec) -> list[FaultSpec]:
     """The ``--fault`` specs this node applies; a clear error for one it cannot."""
     specs = []
     for text in texts:
@@ -124,7 +124,7 @@ def run_node(kind: str, args, make_node) -> int:
         if args.parent_pid:
             _watch_parent(args.parent_pid)
         codec = Codec(kind.capitalize(), dbc_path=getattr(args, "dbc", None))
-        faults = node_faults(kind, getattr(args, "fault", None) or [], codec)  # refused before the bus opens
+        faults = node_faults(getattr(args, "fault", None) or [], codec)  # refused before the bus opens
         bus = open_bus(args.bus_config, allow_network=args.allow_network)
         if faults:
             bus = FaultyBus(bus, faults, codec)

@@ -189,5 +189,3 @@ class Plant:
         self.d_applied = self.dead_zone(u)
         self.steps += 1
 
-    def supply_pressure(self) -> float:
-        return self.supply(self.t)

@@ -95,8 +95,8 @@ def write_outputs(outcome: SweepOutcome, out: Path) -> list[Path]:
             for row in outcome.rows():
                 w.writerow({k: (f"{v:.9g}" if isinstance(v, float) else v) for k, v in row.items()})
         summary = out / "summary.json"
-        summary.write_text(json.dumps({"spec": str(outcome.spec.path), "laws": outcome.summary,
-                                       "runs": len(outcome.values)}, indent=2) + "\n")
+        summary.write_text(json.dumps({"spec": str(outcome.spec.path), "base": outcome.spec.base_name,
+                                       "laws": outcome.summary, "runs": len(outcome.values)}, indent=2) + "\n")
     except OSError as exc:
         raise HilError(f"{out}: cannot write the sweep's outputs: {exc.strerror or exc}") from None
     return [path, summary]

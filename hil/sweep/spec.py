@@ -120,7 +120,7 @@ def _draw(path, key, value) -> Draw:
     return Draw(kind, float(a), float(b), clip)
 
 
-def _base_value(path, raw: dict, key: str):
+def _base_value(raw: dict, key: str):
     node = raw
     for part in key.split("."):
         if not isinstance(node, dict) or part not in node:
@@ -199,7 +199,7 @@ def load_sweep(ref: str) -> SweepSpec:
             if key in grid:
                 raise SweepError(f"{path}: random.{key}: also in [grid]: vary a key one way")
             d = _draw(path, key, value)
-            if d.kind == "percent" and not isinstance(_base_value(path, base_raw, key), int | float):
+            if d.kind == "percent" and not isinstance(_base_value(base_raw, key), int | float):
                 raise SweepError(f"{path}: random.{key}: percent needs a number in the base scenario")
             rand[key] = d
     if not grid and not rand:
@@ -222,7 +222,7 @@ def draw_values(spec: SweepSpec) -> list[dict[str, float]]:
             elif d.kind == "normal":
                 x = rng.normal(d.a, d.b, spec.runs)
             else:
-                base = float(_base_value(spec.path, spec.base_raw, key))
+                base = float(_base_value(spec.base_raw, key))
                 x = base * (1.0 + rng.uniform(-d.a, d.a, spec.runs) / 100.0)
             if d.clip is not None:
                 x = np.clip(x, *d.clip)
@@ -250,9 +250,9 @@ def _pin_nominal(spec: SweepSpec) -> dict:
     for key in keys:
         head, _, name = key.partition(".")
         if head == "plant" and not name.startswith("dead_zone") and f"controller.nominal.{name}" not in keys:
-            raw = _set(raw, f"controller.nominal.{name}", _base_value(spec.path, spec.base_raw, key))
-    if "supply.pressure_pa" in keys and _base_value(spec.path, raw, "controller.nominal_supply_pressure_pa") is None:
-        raw = _set(raw, "controller.nominal_supply_pressure_pa", _base_value(spec.path, spec.base_raw,
+            raw = _set(raw, f"controller.nominal.{name}", _base_value(spec.base_raw, key))
+    if "supply.pressure_pa" in keys and _base_value(raw, "controller.nominal_supply_pressure_pa") is None:
+        raw = _set(raw, "controller.nominal_supply_pressure_pa", _base_value(spec.base_raw,
                                                                              "supply.pressure_pa"))
     return raw
 

@@ -11,7 +11,7 @@ The nodes only see :class:`Telemetry` (or :class:`NullTelemetry` for ``--rerun o
 A parent that starts several processes (``hil demo``) makes them log into one recording with a
 :class:`TelemetrySession`::
 
-    with TelemetrySession.for_parent(args.rerun) as session:
+    with TelemetrySession(args.rerun) as session:
         children = [start(cmd + session.child_args()) for cmd in ...]
         ...wait for the children...
     # leaving the block merges part files into the save= file and stops servers

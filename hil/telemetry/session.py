@@ -60,7 +60,7 @@ class _ParentStream:
 class TelemetrySession:
     """The parent's side of one recording shared by several processes (see the module docstring).
 
-    ``TelemetrySession.for_parent(specs)`` starts what must live in the parent (viewer, server,
+    ``TelemetrySession(specs)`` starts what must live in the parent (viewer, server,
     part directory), :meth:`child_args` are the arguments that make a child join, :meth:`open`
     gives in-process telemetry that joins too, :meth:`finish` closes everything (merging part
     files into the ``save=`` file, stopping servers). Use it as a context manager.
@@ -93,11 +93,6 @@ class TelemetrySession:
         except BaseException:
             self._stop_helpers()
             raise
-
-    @classmethod
-    def for_parent(cls, specs: Iterable[str | SinkSpec] | None, recording_id: str | None = None,
-                   app_id: str = APP_ID, **kwargs: Any) -> TelemetrySession:
-        return cls(specs, recording_id, app_id, **kwargs)
 
     # -- setup ------------------------------------------------------------------------------
     def _start(self) -> None:
@@ -159,10 +154,6 @@ class TelemetrySession:
             self._parent_streams.append(_ParentStream(label, rec))
 
     # -- API -------------------------------------------------------------------------------
-    @property
-    def child_specs(self) -> list[SinkSpec]:
-        return list(self._child_specs)
-
     def child_args(self) -> list[str]:
         """Command-line arguments that make a child process join this recording."""
         args: list[str] = []

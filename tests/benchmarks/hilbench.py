@@ -46,7 +46,7 @@ def demo(duration: float, lockstep: bool, fifo: bool, telemetry: bool = False, a
 def _demo(scenario, duration, lockstep, fifo, telemetry, sink, plant_args, controller_args, pin) -> dict:
     with tempfile.TemporaryDirectory() as d:
         sinks = ([f"save={d}/run.rrd"] if sink == "save" else [sink]) if telemetry else ["off"]
-        with TelemetrySession.for_parent(sinks, notify=lambda m: None) as session:
+        with TelemetrySession(sinks, notify=lambda m: None) as session:
             opts = DemoOptions(scenario=scenario, scenario_ref="paper-constant", duration_s=duration,
                                bus=parse_bus_spec(None), lockstep=lockstep, realtime_priority=fifo, pin=pin,
                                telemetry_args=session.child_args(), run_dir=Path(d),

@@ -8,4 +8,6 @@
     hil.nodes.controller      the controller firmware node (application from firmware_sim.app)
     hil.nodes.timing_models   its two real-time timing models: sample-triggered and timer-triggered
     hil.nodes.runner          the process shell of `hil plant` and `hil controller`
+    hil.nodes.status          a node's live status line on a terminal
+    hil.nodes.observer        the loop hook a measurement tool may set (none by default)
 """

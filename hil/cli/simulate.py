@@ -26,7 +26,7 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--export", type=Path, metavar="RUN.csv",
                    help="write one row per control step (t, x, x_d, u, d_hat, d, ...)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write the paper's four panels as PNG")
-    add_telemetry_arguments(p, ab=False, default_off=True)  # an unpaced run has no loop work to compare
+    add_telemetry_arguments(p, default_off=True)
     add_verdict_arguments(p, TRACKING)
     p.set_defaults(func=run)
 

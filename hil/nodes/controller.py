@@ -100,7 +100,7 @@ class ControllerNode(TimingModels, NodeBase):
         self.skips: list[tuple[float, int, bool]] = []  # (reference time, periods, own) of each stall
         self.stale_periods = 0  # periods run with the held sample
         self.sample_age = TimingStats()  # from a sample's arrival to the law's run with it
-        self.plant_state = None
+        self.plant_state: NodeState | None = None  # from its heartbeat (the codec checked the range)
         self._newest: tuple | None = None  # the newest sample: (signals, counter, arrival, taken in)
         self._used: tuple | None = None  # the sample the last period used
         self._frames_since_run = 0
@@ -131,7 +131,7 @@ class ControllerNode(TimingModels, NodeBase):
             self._frames_since_run += 1
             return self._frames_since_run >= self.every or self.origin is None
         if name == "PlantHeartbeat":
-            self.plant_state = int(sig["NodeState"])
+            self.plant_state = NodeState(int(sig["NodeState"]))
         return False
 
     def _drain(self) -> None:
@@ -312,7 +312,7 @@ class ControllerNode(TimingModels, NodeBase):
             "skipped_periods": self.skipped_periods,
             "host_stalls_s": [(t, n) for t, n, own in self.skips if not own],
             "own_stalls_s": [(t, n) for t, n, own in self.skips if own],
-            "plant_state": self.plant_state,
+            "plant_state": self.plant_state.name if self.plant_state is not None else None,
         }
 
 

@@ -99,7 +99,7 @@ class PlantNode(NodeBase):
         self.watchdog = CommandWatchdog(cfg.watchdog_periods * self.T, self.h)
         self.state = NodeState.Booting
         self.origin: float | None = None  # real time: clock time of sim time 0
-        self.controller_state: int | None = None
+        self.controller_state: NodeState | None = None  # from its heartbeat (the codec checked the range)
         self.rows = RowLog(STEP_LOG_COLUMNS)
         self.commands = RowLog(COMMAND_COLUMNS)
         self._arrived: list[tuple] = []  # commands scheduled, not yet accounted for
@@ -133,7 +133,7 @@ class PlantNode(NodeBase):
             self._arrived.append((t, echo, self.valve.schedule(t, u), u))
             self._echo = echo
         elif name == "ControllerHeartbeat":
-            self.controller_state = int(sig["NodeState"])
+            self.controller_state = NodeState(int(sig["NodeState"]))
 
     def _account(self) -> None:
         """The bookkeeping of the commands that arrived (after the sample is out: it can wait)."""
@@ -360,7 +360,7 @@ class PlantNode(NodeBase):
             "commands_clamped": self.valve.clamped,
             "watchdog_trips": self.watchdog.trips,
             "watchdog_recoveries": self.watchdog.recoveries,
-            "controller_state": self.controller_state,
+            "controller_state": self.controller_state.name if self.controller_state is not None else None,
         }
 
 

@@ -4,7 +4,7 @@ with the reaction the product must show, checked against what the run recorded.
 Every case is a short ``hil demo`` (lockstep where the fault allows, else real time) with faults
 from T = 2 s. A case passes when its expected reaction happened; its row also gives the reaction
 time, whether the loop recovered, the frames rejected against those injected, and the tracking
-error after the fault against a run without it (the plant's own record against x_d).
+error after the fault against a run without it (the plant's own x against x_d, at every plant step).
 """
 
 from __future__ import annotations

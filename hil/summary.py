@@ -33,7 +33,7 @@ def format_summary(res, opts) -> str:
             line = (f"tracking error: RMS {rms * 1e3:.3f} mm, max {abs(err).max() * 1e3:.3f} mm over {len(r)} "
                     "control periods, each joined with the plant's sample it used")
             if res.plant_tracking_rms_m is not None:
-                line += f"; the plant's own record at every step: RMS {res.plant_tracking_rms_m * 1e3:.3f} mm"
+                line += f"; the plant's own x at every plant step: RMS {res.plant_tracking_rms_m * 1e3:.3f} mm"
             out.append(line)
     out += bus_table({kind: (res.reports.get(kind), res.exit_status.get(kind)) for kind in ("plant", "controller")})
     p = res.reports.get("plant")

@@ -1,7 +1,7 @@
 """The real-time loop as hardware would see it, with real processes on the default bus.
 
 - A controller stopped for 100 ms in a real-time demo: the joined export still tells the truth
-  (its tracking error equals the plant's own record against x_d).
+  (its tracking error equals the plant's own x against x_d).
 - ``hil plant`` and ``hil controller`` started alone, in either order, at phases across a plant
   period: no phase locks them into deadline misses, and the firmware tracks as in lockstep.
 - A controller written here, with only python-can, cantools and the DBC, on its own clock: the

@@ -1,6 +1,7 @@
-"""C for real firmware: `cantools generate_c_source` on the DBC, and the E2E routine in
-firmware_sim/c/, compiled with cc; packing a frame in C gives the bytes the Python codec gives,
-for every message, and the C check accepts and rejects what the Python codec does."""
+"""C for real firmware, as `hil codegen DIR` writes it: `cantools generate_c_source --use-round`
+on the DBC and the E2E routine of firmware_sim/c/, compiled with cc. Packing a frame in C gives
+the bytes the Python codec gives, for every message, from raw values and from physical values
+through the generated `_encode`; the C check accepts and rejects what the Python codec does."""
 
 from __future__ import annotations
 
@@ -71,12 +72,25 @@ def _harness(db, frames, codec: Codec, sequence) -> str:
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
-    out = tmp_path_factory.mktemp("c")
-    r = subprocess.run([sys.executable, "-m", "cantools", "generate_c_source", str(DEFAULT_DBC_PATH), "-o", str(out)],
-                       capture_output=True, text=True)
+    out = tmp_path_factory.mktemp("c") / "firmware"
+    r = subprocess.run([sys.executable, "-m", "hil", "codegen", str(out)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert (out / f"{DB}.c").is_file() and (out / f"{DB}.h").is_file()
+    names = [f"{DB}.h", f"{DB}.c", "e2e_profile2.h", "e2e_profile2.c", f"{DB}.dbc"]
+    assert r.stdout.split() == [w for n in names for w in ("wrote", str(out / n))]
+    assert (out / f"{DB}.dbc").read_bytes() == DEFAULT_DBC_PATH.read_bytes()
+    assert (out / "e2e_profile2.c").read_bytes() == (ROOT / "firmware_sim" / "c" / "e2e_profile2.c").read_bytes()
     return out
+
+
+def _compile_and_run(built, tmp_path, source: str) -> list[str]:
+    src = tmp_path / "harness.c"
+    src.write_text(source)
+    exe = tmp_path / "harness"
+    cc = subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", f"-I{built}", str(src),
+                         str(built / f"{DB}.c"), str(built / "e2e_profile2.c"), "-o", str(exe), "-lm"],
+                        capture_output=True, text=True)
+    assert cc.returncode == 0, cc.stderr
+    return subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
 
 
 def test_c_packs_every_message_as_the_python_codec(built, tmp_path):
@@ -97,15 +111,7 @@ def test_c_packs_every_message_as_the_python_codec(built, tmp_path):
         if i == len(counters) - 1:
             d[0] ^= 0x01  # corrupt
         sequence.append((bytes(d), data_id, max_delta))
-    src = tmp_path / "harness.c"
-    src.write_text(_harness(db, frames, ids, sequence))
-    exe = tmp_path / "harness"
-    cc = subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", f"-I{built}",
-                         f"-I{ROOT / 'firmware_sim' / 'c'}", str(src), str(built / f"{DB}.c"),
-                         str(ROOT / "firmware_sim" / "c" / "e2e_profile2.c"), "-o", str(exe)],
-                        capture_output=True, text=True)
-    assert cc.returncode == 0, cc.stderr
-    lines = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
+    lines = _compile_and_run(built, tmp_path, _harness(db, frames, ids, sequence))
     packed, statuses = [x for x in lines if not x.startswith("s")], [int(x[1:]) for x in lines if x.startswith("s")]
 
     # the same frames from the Python codec: physical values, its own counter and CRC
@@ -128,3 +134,47 @@ def test_c_packs_every_message_as_the_python_codec(built, tmp_path):
     assert [STATUS[s] for s in statuses] == reasons
     assert reasons == [None, None, None, "counter_repeat", None, "counter_gap", None, None, "counter_repeat", None,
                        "bad_crc"]
+
+
+def test_c_encodes_physical_values_as_the_python_codec(built, tmp_path):
+    """With --use-round, a value through the generated _encode packs to the codec's bytes (without
+    it, _encode truncates toward zero and every other value lands one step off)."""
+    db = load_database()
+    rng = random.Random(5)
+    lines = ['#include <stdio.h>', f'#include "{DB}.h"', '#include "e2e_profile2.h"', "int main(void) {",
+             "    uint8_t d[8];"]
+    expected = []
+    for msg in db.messages:
+        node = "Plant" if msg.senders == ["Plant"] else "Controller"
+        codec = Codec(node)
+        m = camel_to_snake_case(msg.name)
+        for k in range(20):
+            phys = {}
+            for sig in msg.signals:
+                if sig.name.startswith("E2E_"):
+                    continue
+                if sig.scale == 1 and sig.offset == 0:  # counters and enumerations: whole numbers
+                    phys[sig.name] = rng.randint(int(sig.minimum), int(sig.maximum))
+                else:  # well inside the range: the codec clamps at its ends, the generated code does not
+                    phys[sig.name] = rng.uniform(0.99 * sig.minimum, 0.99 * sig.maximum)
+            lines += ["    {", f"        struct {DB}_{m}_t s;", f"        {DB}_{m}_init(&s);"]
+            for name, value in phys.items():
+                sn = camel_to_snake_case(name)
+                lines.append(f"        s.{sn} = {DB}_{m}_{sn}_encode({value!r});")
+            lines += [f"        s.{camel_to_snake_case('E2E_Counter')} = {k % 16};",
+                      f"        int n = {DB}_{m}_pack(d, &s, sizeof d);",
+                      f"        e2e_p2_protect(d, (size_t)n, {codec.data_id(msg.name)}, {k % 16});",
+                      '        for (int i = 0; i < n; i++) printf("%02x", d[i]);', '        printf("\\n");', "    }"]
+            expected.append((msg.name, phys, codec))
+    lines += ["    return 0;", "}"]
+    packed = _compile_and_run(built, tmp_path, "\n".join(lines) + "\n")
+    want = [codec.encode(name, phys).data.hex() for name, phys, codec in expected]
+    assert len(packed) == len(want) == 20 * len(db.messages)
+    assert packed == want
+
+
+def test_codegen_refuses_a_missing_dbc(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "hil", "codegen", str(tmp_path / "out"), "--dbc",
+                        str(tmp_path / "none.dbc")], capture_output=True, text=True)
+    assert r.returncode == 1 and r.stderr == f"error: DBC file not found: {tmp_path / 'none.dbc'}\n"
+    assert not (tmp_path / "out").exists()

@@ -54,7 +54,16 @@ def test_the_installed_package_is_not_the_clone(installed, tmp_path):
 def test_hil_demo_runs_from_another_directory(installed, tmp_path):
     r = run(installed, "demo", "--lockstep", "--duration", "5", "--rerun", "off", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "RMS" in r.stdout or "rms" in r.stdout.lower()
+    assert "tracking error: RMS 6.598 mm, max 12.320 mm over 2000 control periods" in r.stdout  # as hil simulate
+
+
+def test_the_installed_package_writes_the_firmware_c(installed, tmp_path):
+    r = run(installed, "codegen", "fw", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    for name in ("ehs_hil.h", "ehs_hil.c", "ehs_hil.dbc"):
+        assert (tmp_path / "fw" / name).is_file(), name
+    for name in ("e2e_profile2.h", "e2e_profile2.c"):
+        assert (tmp_path / "fw" / name).read_bytes() == (ROOT / "firmware_sim" / "c" / name).read_bytes()
 
 
 def test_shipped_sweeps_and_a_teams_own_dbc(installed, tmp_path):

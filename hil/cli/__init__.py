@@ -29,6 +29,7 @@ SUBCOMMANDS = {
     "report": "regenerate figures and metrics from a .rrd recording",
     "faults": "run the fault matrix: each fault, the expected reaction, what happened",
     "replay": "re-run the firmware on a recorded CAN trace and compare its commands, or play a trace onto a bus",
+    "codegen": "write the C for real firmware: the DBC's pack/unpack code, the E2E routine, the DBC",
 }
 
 

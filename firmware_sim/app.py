@@ -27,7 +27,7 @@ from .laws import get_law
 
 class NodeState(IntEnum):
     """The node state machine. Names and values are the DBC's NodeStateTable (tests/test_dbc.py
-    holds them to it): a state goes on the bus as its value and into reports as its name."""
+    holds them to it): a state goes on the bus as its value and into summaries as its name."""
 
     Booting = 0
     Running = 1

@@ -70,7 +70,7 @@ class DemoOptions:
 
 @dataclass
 class DemoResult:
-    reports: dict[str, dict]
+    summaries: dict[str, dict]
     exit_status: dict[str, int | None]
     record: RunRecord | None
     bus: BusConfig
@@ -125,7 +125,7 @@ def _node_command(kind: str, opts: DemoOptions, run_dir: Path, duration_s: float
     duration_s = opts.duration_s if duration_s is None else duration_s
     cmd = [sys.executable, "-m", "hil", kind, "--scenario", opts.scenario_ref, "--duration", repr(duration_s),
            *opts.bus.to_args(allow_network=opts.allow_network),
-           "--report", str(run_dir / f"{kind}.json"), "--step-log", str(run_dir / f"{kind}.npz"),
+           "--summary", str(run_dir / f"{kind}.json"), "--step-log", str(run_dir / f"{kind}.npz"),
            "--sync-stdin", "--parent-pid", str(os.getpid()), *opts.telemetry_args]
     if opts.lockstep:
         cmd.append("--lockstep")
@@ -221,7 +221,7 @@ def _forward(kind: str, stream) -> None:
         print(f"{kind}: {line.rstrip()}", file=sys.stderr)
 
 
-def run_record_from_step_logs(run_dir: Path, reports: dict[str, dict], scenario: Scenario,
+def run_record_from_step_logs(run_dir: Path, summaries: dict[str, dict], scenario: Scenario,
                   label: str) -> tuple[RunRecord | None, float | None]:
     """The run record (the columns of ``hil simulate``) from both nodes' step logs, joined by the
     sample each command was computed from (see :mod:`hil.join`), and the RMS tracking error of
@@ -231,9 +231,9 @@ def run_record_from_step_logs(run_dir: Path, reports: dict[str, dict], scenario:
         p = dict(np.load(run_dir / "plant.npz"))
     except (OSError, ValueError):
         return None, None
-    if len(c["t"]) == 0 or len(p["t"]) == 0 or set(reports) != {"plant", "controller"}:
+    if len(c["t"]) == 0 or len(p["t"]) == 0 or set(summaries) != {"plant", "controller"}:
         return None, None
-    offset = reference_offset(reports["plant"], reports["controller"])
+    offset = reference_offset(summaries["plant"], summaries["controller"])
     record = join_step_logs(p, c, offset, scenario.trajectory(), label)
     if not len(record):
         return record, None
@@ -252,7 +252,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
     own_dir = opts.run_dir is None
     run_dir = Path(tempfile.mkdtemp(prefix="hil-demo-")) if own_dir else opts.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
-    for kind in NODES:  # a report left by an earlier run must not pass for this run's
+    for kind in NODES:  # a summary left by an earlier run must not pass for this run's
         for suffix in (".json", ".npz"):
             (run_dir / f"{kind}{suffix}").unlink(missing_ok=True)
     procs: dict[str, subprocess.Popen] = {}
@@ -301,23 +301,23 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         if logger is not None:
             logger.close()
     wall = time.monotonic() - t0
-    reports: dict[str, dict] = {}
+    summaries: dict[str, dict] = {}
     status = {k: p.returncode for k, p in procs.items()}
     for kind in procs:
         try:
-            reports[kind] = json.loads((run_dir / f"{kind}.json").read_text())
+            summaries[kind] = json.loads((run_dir / f"{kind}.json").read_text())
         except (OSError, ValueError):
             if kind not in faults.dead:
-                failures.append(f"{kind}: exited with status {status[kind]} and left no report")
+                failures.append(f"{kind}: exited with status {status[kind]} and left no summary")
             continue
         if status[kind] not in (0, None) and not interrupted:
-            err = reports[kind].get("error") or f"exit status {status[kind]}"
+            err = summaries[kind].get("error") or f"exit status {status[kind]}"
             failures.append(f"{kind}: {err}")
     label = opts.scenario.name + (" (lockstep)" if opts.lockstep else " (real time)")
-    record, plant_rms = run_record_from_step_logs(run_dir, reports, opts.scenario, label)
+    record, plant_rms = run_record_from_step_logs(run_dir, summaries, opts.scenario, label)
     if own_dir:
         for f in run_dir.iterdir():
             f.unlink()
         run_dir.rmdir()
-    return DemoResult(reports, status, record, bus, wall, opts.can_log, logger.frames if logger else 0,
+    return DemoResult(summaries, status, record, bus, wall, opts.can_log, logger.frames if logger else 0,
                       list(dict.fromkeys(failures)), interrupted, plant_rms, faults.done)

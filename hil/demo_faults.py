@@ -1,6 +1,6 @@
 """Process faults of ``hil demo``: a node killed, stopped for a while, or restarted, at a time of the run.
 
-- ``kill:NODE@T``: SIGKILL. The other node runs on to its end; the killed one leaves no report.
+- ``kill:NODE@T``: SIGKILL. The other node runs on to its end; the killed one leaves no summary.
 - ``stop:NODE@T:MS``: SIGSTOP, then SIGCONT MS later, as a node that the host froze.
 - ``restart:NODE@T``: SIGKILL, then a fresh process of the node for the rest of the run, which
   must rejoin. A restarted controller boots and starts its reference again at its first sample,

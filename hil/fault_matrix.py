@@ -33,9 +33,9 @@ T = 2.5e-3
 
 @dataclass
 class Outcome:
-    """What a case's run left: both reports, the plant's step log, what the process faults did."""
+    """What a case's run left: both summaries, the plant's step log, what the process faults did."""
 
-    plant: dict | None  # None: the plant was killed and left no report
+    plant: dict | None  # None: the plant was killed and left no summary
     controller: dict | None
     plant_rec: dict | None  # the plant's step log
     process_faults: list[dict]
@@ -126,7 +126,7 @@ def _misses(o: Outcome, t0: float, t1: float) -> int:
 
 
 def _stall(o: Outcome, t0: float, t1: float, margin: float = 0.02) -> bool:
-    """Whether a node's report shows a stall around [t0, t1]: either kind, because a hypervisor that
+    """Whether a node's summary shows a stall around [t0, t1]: either kind, because a hypervisor that
     takes the CPU without accounting steal time looks like the loop's own work from inside."""
     spans = []
     for kind in ("host_stalls_s", "own_stalls_s"):
@@ -329,13 +329,13 @@ def _run(scenario, scenario_ref, bus, duration, lockstep, plant_args, controller
                            extra_plant_args=plant_args, extra_controller_args=controller_args,
                            process_faults=process)
         res = run_demo(opts)
-        if not res.reports:
+        if not res.summaries:
             return None, res.failures
         try:
-            recs = {k: dict(np.load(Path(d) / f"{k}.npz")) for k in res.reports if k == "plant"}
+            recs = {k: dict(np.load(Path(d) / f"{k}.npz")) for k in res.summaries if k == "plant"}
         except OSError:
             return None, res.failures
-    return Outcome(res.reports.get("plant"), res.reports.get("controller"), recs.get("plant"), res.process_faults,
+    return Outcome(res.summaries.get("plant"), res.summaries.get("controller"), recs.get("plant"), res.process_faults,
                    scenario.trajectory()), res.failures
 
 

@@ -26,11 +26,11 @@ from .record import COLUMN_NAMES, RunRecord
 COUNTER_WRAP = 16  # the E2E alive counter is 4 bits
 
 
-def reference_offset(plant_report: dict, controller_report: dict) -> float:
+def reference_offset(plant_summary: dict, controller_summary: dict) -> float:
     """Reference time 0 of the controller in the plant's sim time."""
-    if plant_report.get("mode") == "lockstep":
+    if plant_summary.get("mode") == "lockstep":
         return 0.0
-    p, c = plant_report.get("origin_s"), controller_report.get("origin_s")
+    p, c = plant_summary.get("origin_s"), controller_summary.get("origin_s")
     return c - p if p is not None and c is not None else 0.0
 
 

@@ -1,5 +1,5 @@
-"""The summaries a run prints: ``hil demo``'s for both nodes, and each node's own at the end of
-``hil plant`` or ``hil controller`` run alone (the same lines, from the node's report)."""
+"""The text of the node summaries a run prints: ``hil demo``'s for both nodes, and each node's own
+at the end of ``hil plant`` or ``hil controller`` run alone (the same lines, from the same dicts)."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ def _us(stats: dict | None, key: str) -> str:
 def format_summary(res, opts) -> str:
     """``hil demo``'s summary of a run (hil.demo.DemoResult, DemoOptions)."""
     out = []
-    c = res.reports.get("controller")
+    c = res.summaries.get("controller")
     mode = "lockstep" if opts.lockstep else "real time"
     if c is not None and not opts.lockstep:
         mode += f", {c['trigger']}-triggered controller"
@@ -35,8 +35,8 @@ def format_summary(res, opts) -> str:
             if res.plant_tracking_rms_m is not None:
                 line += f"; the plant's own x at every plant step: RMS {res.plant_tracking_rms_m * 1e3:.3f} mm"
             out.append(line)
-    out += bus_table({kind: (res.reports.get(kind), res.exit_status.get(kind)) for kind in ("plant", "controller")})
-    p = res.reports.get("plant")
+    out += bus_table({kind: (res.summaries.get(kind), res.exit_status.get(kind)) for kind in ("plant", "controller")})
+    p = res.summaries.get("plant")
     if p is not None:
         out += plant_lines(p)
     if c is not None:
@@ -52,7 +52,7 @@ def fault_lines(res) -> list[str]:
     """What was injected: each frame fault with how many frames it changed, each process fault with when."""
     out = []
     for kind in ("plant", "controller"):
-        for f in (res.reports.get(kind) or {}).get("faults") or []:
+        for f in (res.summaries.get(kind) or {}).get("faults") or []:
             out.append(f"fault {f['fault']} (by the {kind}): {f['injected']} frames")
     for f in res.process_faults:
         out.append(f"fault {f['fault']}: " + (f"done at {f['at_s']:.3f} s" if f["done"] else f"not done ({f['why']})"))
@@ -91,12 +91,12 @@ def plant_lines(p: dict) -> list[str]:
 
 
 def bus_table(nodes: dict[str, tuple[dict | None, int | None]]) -> list[str]:
-    """Per node (kind -> (report, exit status)): frames sent, received, rejected; the codec's counters."""
+    """Per node (kind -> (summary, exit status)): frames sent, received, rejected; the codec's counters."""
     out = []
     rows = [("node", "state", "sent", "received", "rejected", "unknown id", "own echoes", "exit")]
     for kind, (rep, status) in nodes.items():
         if rep is None:
-            rows.append((kind, "no report", "", "", "", "", "", str(status)))
+            rows.append((kind, "no summary", "", "", "", "", "", str(status)))
             continue
         b = rep["bus"]
         rows.append((kind, rep["state"], str(b["sent_total"]), str(b["received_total"]),
@@ -125,11 +125,11 @@ def controller_lines(c: dict) -> list[str]:
             + (f", period jitter p99 {_us(c['jitter_s'], 'p99')}" if c.get("jitter_s") else "")]
 
 
-def node_summary(kind: str, report: dict, status: int) -> str:
+def format_node_summary(kind: str, summary: dict, status: int) -> str:
     """What ``hil demo`` says of this node, for the node run alone."""
-    out = [f"hil {kind}: {report.get('mode', '')}, state {report.get('state')}, exit {status}"]
-    out += bus_table({kind: (report, status)})
-    out += plant_lines(report) if kind == "plant" else controller_lines(report)
-    for f in report.get("faults") or []:
+    out = [f"hil {kind}: {summary.get('mode', '')}, state {summary.get('state')}, exit {status}"]
+    out += bus_table({kind: (summary, status)})
+    out += plant_lines(summary) if kind == "plant" else controller_lines(summary)
+    for f in summary.get("faults") or []:
         out.append(f"fault {f['fault']}: {f['injected']} frames")
     return "\n".join(out)

@@ -30,13 +30,13 @@ _CHECK = re.compile(r"^\s*([a-z_][a-z0-9_]*)\s*(>=|<=|==|!=|>|<)\s*([-+]?(?:\d+\
 #: the figures of a tracking run (hil.metrics), in the units of their names
 TRACKING = ("rms_1st_mm", "max_1st_mm", "rms_2nd_mm", "max_2nd_mm", "u_min_v", "u_max_v",
             "d_hat_median_error_v", "d_hat_within_tolerance")
-#: the timing figures of a run over the bus (the plant's report)
+#: the timing figures of a run over the bus (the plant's summary)
 TIMING = ("deadline_misses", "deadline_miss_percent", "deadline_misses_late", "latency_p50_us", "latency_p99_us",
           "latency_max_us", "watchdog_trips", "rejected_frames_plant", "rejected_frames_controller",
           "controller_failsafes")
 
 
-#: the figures of a controller node run alone (its own report)
+#: the figures of a controller node run alone (its own summary)
 CONTROLLER = ("controller_failsafes", "rejected_frames_controller", "stale_periods", "skipped_periods",
               "sample_age_p50_us", "sample_age_p99_us", "plausibility_faults")
 
@@ -91,7 +91,7 @@ def tracking_figures(metrics) -> dict:
 
 
 def timing_figures(plant: dict | None, controller: dict | None) -> dict:
-    """The bus run's figures from the nodes' reports (nan where a node did not report)."""
+    """The bus run's figures from the nodes' summaries (nan where a node left none)."""
     nan = math.nan
     p, c = plant or {}, controller or {}
     lat = p.get("latency_s") or {}
@@ -109,15 +109,15 @@ def timing_figures(plant: dict | None, controller: dict | None) -> dict:
     }
 
 
-def controller_figures(report: dict) -> dict:
-    age = report.get("sample_age_s") or {}
+def controller_figures(summary: dict) -> dict:
+    age = summary.get("sample_age_s") or {}
     nan = math.nan
-    return {"controller_failsafes": float(report.get("stale_sensor_events", nan)),
-            "rejected_frames_controller": float((report.get("bus") or {}).get("rejected_total", nan)),
-            "stale_periods": float(report.get("stale_periods", nan)),
-            "skipped_periods": float(report.get("skipped_periods", nan)),
+    return {"controller_failsafes": float(summary.get("stale_sensor_events", nan)),
+            "rejected_frames_controller": float((summary.get("bus") or {}).get("rejected_total", nan)),
+            "stale_periods": float(summary.get("stale_periods", nan)),
+            "skipped_periods": float(summary.get("skipped_periods", nan)),
             "sample_age_p50_us": age.get("p50", nan) * 1e6, "sample_age_p99_us": age.get("p99", nan) * 1e6,
-            "plausibility_faults": float(report.get("plausibility_faults", nan))}
+            "plausibility_faults": float(summary.get("plausibility_faults", nan))}
 
 
 def conclude(args: argparse.Namespace, checks: list[Check], runs: dict[str, dict]) -> int:

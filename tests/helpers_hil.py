@@ -107,12 +107,12 @@ class Node:
 
     def __init__(self, kind: str, port: int, duration: float, out_dir: Path, extra=()) -> None:
         self.kind = kind
-        self.report_path = out_dir / f"{kind}.json"
+        self.summary_path = out_dir / f"{kind}.json"
         self.step_log_path = out_dir / f"{kind}.npz"
         self.stderr_path = out_dir / f"{kind}.stderr"
         self._stderr = open(self.stderr_path, "w")  # noqa: SIM115 - open while the process runs
         self.proc = subprocess.Popen(
-            [*HIL, kind, "--duration", str(duration), *bus_args(port), "--report", str(self.report_path),
+            [*HIL, kind, "--duration", str(duration), *bus_args(port), "--summary", str(self.summary_path),
              "--step-log", str(self.step_log_path), "--sync-stdin", *RERUN_OFF, *map(str, extra)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, text=True, env=env(), cwd=ROOT,
             start_new_session=True, preexec_fn=default_signals)
@@ -147,8 +147,8 @@ class Node:
             self._stderr.flush()
         return self.stderr_path.read_text()
 
-    def report(self) -> dict:
-        return json.loads(self.report_path.read_text())
+    def summary(self) -> dict:
+        return json.loads(self.summary_path.read_text())
 
     def step_log(self) -> dict[str, np.ndarray]:
         return dict(np.load(self.step_log_path))
@@ -197,12 +197,12 @@ def rms_error(rec: dict[str, np.ndarray], t0: float, t1: float) -> float:
     return math.sqrt(float(np.mean(e * e)))
 
 
-def load_reports(run_dir: Path) -> dict[str, dict]:
+def load_summaries(run_dir: Path) -> dict[str, dict]:
     return {kind: json.loads((run_dir / f"{kind}.json").read_text()) for kind in ("plant", "controller")}
 
 
-def codec_counts(report: dict) -> dict[str, int]:
-    return report["bus"]["codec"]
+def codec_counts(summary: dict) -> dict[str, int]:
+    return summary["bus"]["codec"]
 
 
 def demo_port(stdout: str) -> int:
@@ -234,23 +234,23 @@ def next_frame(bus: can.BusABC, frame_id: int, into: list, timeout: float = 2.0)
     raise AssertionError(f"no frame 0x{frame_id:x} within {timeout} s")
 
 
-def host_stall_near(report: dict, t0: float, t1: float, margin: float = 0.02, kinds=("host_stalls_s",)) -> bool:
-    """Whether the node's report shows its host held it up (its loop thread did not run: see
+def host_stall_near(summary: dict, t0: float, t1: float, margin: float = 0.02, kinds=("host_stalls_s",)) -> bool:
+    """Whether the node's summary shows its host held it up (its loop thread did not run: see
     hil.timing.stall_record) between t0 and t1 of its time, give or take ``margin``."""
     spans = []
     for kind in kinds:
-        if report["node"] == "plant":
-            spans += [tuple(s) for s in report[kind]]
+        if summary["node"] == "plant":
+            spans += [tuple(s) for s in summary[kind]]
         else:
-            spans += [(t - n * 2.5e-3, t) for t, n in report[kind]]
+            spans += [(t - n * 2.5e-3, t) for t, n in summary[kind]]
     return any(a - margin <= t1 and t0 <= b + margin for a, b in spans)
 
 
-def stall_near(report: dict, t0: float, t1: float, margin: float = 0.02) -> bool:
+def stall_near(summary: dict, t0: float, t1: float, margin: float = 0.02) -> bool:
     """Whether the node recorded a stall of either kind between t0 and t1. A stall in which the
     loop thread's clock ran is its own work or a hypervisor that took the CPU without the guest
     kernel knowing (this VM accounts no steal time): from inside, the two look the same."""
-    return host_stall_near(report, t0, t1, margin, ("host_stalls_s", "own_stalls_s"))
+    return host_stall_near(summary, t0, t1, margin, ("host_stalls_s", "own_stalls_s"))
 
 
 def excused_trips(plant: dict, controller: dict | None) -> list[dict]:
@@ -313,7 +313,7 @@ __all__ = [
     "sleep_until",
     "read_csv",
     "rms_error",
-    "load_reports",
+    "load_summaries",
     "codec_counts",
     "demo_port",
     "drain",

@@ -14,7 +14,7 @@ import time
 
 import can
 import pytest
-from helpers_hil import RERUN_OFF, bus_args, bus_config, fresh_port, kill_group, load_reports, open_bus, start_hil
+from helpers_hil import RERUN_OFF, bus_args, bus_config, fresh_port, kill_group, load_summaries, open_bus, start_hil
 
 from hil.bus.codec import Codec
 
@@ -76,9 +76,9 @@ def _reason(msg: can.Message, node: str) -> str | None:
 def test_100000_fuzzed_frames_are_each_counted_once_and_the_loops_run_on(tmp_path):
     port = fresh_port()
     duration = 6.0 + N_FRAMES / RATE
-    run_dir = tmp_path / "reports"
+    run_dir = tmp_path / "summaries"
     with open(tmp_path / "out", "w") as out, open(tmp_path / "err", "w") as err:
-        demo = start_hil(["demo", "--duration", duration, *bus_args(port), "--report-dir", run_dir, *RERUN_OFF],
+        demo = start_hil(["demo", "--duration", duration, *bus_args(port), "--summary-dir", run_dir, *RERUN_OFF],
                          out, err)
     bus = open_bus(bus_config(port))
     rng = random.Random(11)
@@ -107,10 +107,10 @@ def test_100000_fuzzed_frames_are_each_counted_once_and_the_loops_run_on(tmp_pat
     stderr = (tmp_path / "err").read_text()
     assert demo.returncode == 0, (tmp_path / "out").read_text() + stderr
     assert "Traceback" not in stderr
-    reports = load_reports(run_dir)
+    summaries = load_summaries(run_dir)
     print({node: exp for node, exp in expected.items()})
-    for node, rep in reports.items():
-        other = reports["controller" if node == "plant" else "plant"]
+    for node, rep in summaries.items():
+        other = summaries["controller" if node == "plant" else "plant"]
         codec = rep["bus"]["codec"]
         print(node, {k: v for k, v in codec.items() if v})
         assert codec["decode_error"] == 0  # nothing got past the checks and failed in cantools
@@ -122,6 +122,6 @@ def test_100000_fuzzed_frames_are_each_counted_once_and_the_loops_run_on(tmp_pat
         arrived = N_FRAMES + other["bus"]["sent_total"] + rep["bus"]["sent_total"]
         assert 0 <= arrived - polled <= 6, (node, arrived, polled)  # the last few, sent as the nodes stopped
         assert 0 <= rep["bus"]["sent_total"] - codec["own_frame"] <= 3  # its echoes, none taken for foreign
-    p, c = reports["plant"], reports["controller"]
+    p, c = summaries["plant"], summaries["controller"]
     assert p["steps"] == round(duration / 1.25e-3) and p["exit_status"] == 0 and c["exit_status"] == 0
     assert c["steps"] + c["skipped_periods"] >= 0.99 * duration / 2.5e-3

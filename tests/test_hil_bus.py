@@ -31,7 +31,7 @@ from helpers_hil import (
     excused_trips,
     fresh_port,
     kill_group,
-    load_reports,
+    load_summaries,
     next_frame,
     open_bus,
     read_csv,
@@ -116,21 +116,21 @@ def test_realtime_demo_tracks_like_lockstep_and_loses_no_frame(tmp_path, lockste
 
 def _realtime_run(tmp_path, lockstep_reference):
     tmp_path.mkdir(parents=True)
-    run_dir, csv = tmp_path / "reports", tmp_path / "rt.csv"
-    run = run_hil(["demo", "--duration", REFERENCE_S, "--export", csv, "--report-dir", run_dir, *RERUN_OFF],
+    run_dir, csv = tmp_path / "summaries", tmp_path / "rt.csv"
+    run = run_hil(["demo", "--duration", REFERENCE_S, "--export", csv, "--summary-dir", run_dir, *RERUN_OFF],
                   timeout=180)
     assert run.returncode == 0, run
     rms_rt = rms_error(read_csv(csv), 5.0, REFERENCE_S)
     rms_ls = rms_error(lockstep_reference, 5.0, REFERENCE_S)
-    reports = load_reports(run_dir)
-    p, c = reports["plant"], reports["controller"]
+    summaries = load_summaries(run_dir)
+    p, c = summaries["plant"], summaries["controller"]
     lat = p["latency_s"]
     print(f"RMS 5..20 s: real time {rms_rt * 1e3:.3f} mm, lockstep {rms_ls * 1e3:.3f} mm "
           f"(ratio {rms_rt / rms_ls:.3f}); deadline misses {p['deadline_misses']} of {p['control_periods']} "
           f"({p['deadline_misses_in_stalls']} in stalls); latency p50 {lat['p50'] * 1e6:.0f} us, "
           f"p99 {lat['p99'] * 1e6:.0f} us, max {lat['max'] * 1e3:.2f} ms; watchdog trips {len(p['watchdog_trips'])}, "
           f"controller stale periods {c['stale_periods']}, stale events {c['stale_sensor_events']}")
-    for kind, rep in reports.items():
+    for kind, rep in summaries.items():
         codec = rep["bus"]["codec"]
         assert {r: codec[r] for r in REJECT_REASONS if codec[r]} == {}, (kind, codec)
         assert rep["exit_status"] == 0
@@ -230,13 +230,13 @@ def _injection_run(tmp_path, lockstep_reference):
     tmp_path.mkdir(parents=True)
     duration = 12.0
     port = fresh_port()
-    run_dir, csv = tmp_path / "reports", tmp_path / "injected.csv"
+    run_dir, csv = tmp_path / "summaries", tmp_path / "injected.csv"
     bus = open_bus(bus_config(port))
     capture: list[can.Message] = []
     # SCHED_FIFO nodes: what is measured is the effect of the injected frames, not of this process
     # (or others on the 2 cores) taking the CPU from a node for 10 ms
     with open(tmp_path / "demo.out", "w") as out, open(tmp_path / "demo.err", "w") as err:
-        demo = start_hil(["demo", "--duration", duration, *bus_args(port), "--report-dir", run_dir, "--export", csv,
+        demo = start_hil(["demo", "--duration", duration, *bus_args(port), "--summary-dir", run_dir, "--export", csv,
                           "--realtime-priority", *RERUN_OFF], out, err)
     try:
         next_frame(bus, VC, capture, timeout=60)  # the loop runs
@@ -258,8 +258,8 @@ def _injection_run(tmp_path, lockstep_reference):
     demo_out, demo_err = (tmp_path / "demo.out").read_text(), (tmp_path / "demo.err").read_text()
     assert demo.returncode == 0, demo_out + demo_err
 
-    reports = load_reports(run_dir)
-    p, c = reports["plant"], reports["controller"]
+    summaries = load_summaries(run_dir)
+    p, c = summaries["plant"], summaries["controller"]
     pc, cc = p["bus"]["codec"], c["bus"]["codec"]
     # What each node's codec makes of the frames in the order this process received them.
     replay = {"plant": Codec("Plant"), "controller": Codec("Controller")}
@@ -305,7 +305,7 @@ def _injection_run(tmp_path, lockstep_reference):
     rms_ref = rms_error(lockstep_reference, 5.0, duration)
     print(f"RMS 5..{duration:g} s: with injection {rms_inj * 1e3:.3f} mm, lockstep reference {rms_ref * 1e3:.3f} mm; "
           f"plant deadline misses {p['deadline_misses']}, controller stale periods {c['stale_periods']}")
-    # No watchdog trip and no fail-safe, except where a node's report shows a stall:
+    # No watchdog trip and no fail-safe, except where a node's summary shows a stall:
     # injected frames never cost a node its accepted frames.
     stalls = (p["host_stalls_s"], p["own_stalls_s"], c["host_stalls_s"], c["own_stalls_s"])
     assert excused_trips(p, c) == p["watchdog_trips"], (p["watchdog_trips"], stalls)
@@ -329,7 +329,7 @@ def test_two_demos_at_once_do_not_hear_each_other(tmp_path):
         # SCHED_FIFO nodes: four loops on two cores must not starve each other's socket buffers into
         # overflowing (the kernel drops frames then, counted as counter gaps), which is not crosstalk
         with open(d / "out", "w") as out, open(d / "err", "w") as err:
-            runs.append((d, start_hil(["demo", "--duration", 8, "--report-dir", d / "reports", "--realtime-priority",
+            runs.append((d, start_hil(["demo", "--duration", 8, "--summary-dir", d / "summaries", "--realtime-priority",
                                        *RERUN_OFF], out, err)))
     try:
         for _, proc in runs:
@@ -342,9 +342,9 @@ def test_two_demos_at_once_do_not_hear_each_other(tmp_path):
         stdout = (d / "out").read_text()
         assert proc.returncode == 0, stdout + (d / "err").read_text()
         ports.append(demo_port(stdout))
-        reports = load_reports(d / "reports")
-        p, c = reports["plant"], reports["controller"]
-        for kind, rep in reports.items():
+        summaries = load_summaries(d / "summaries")
+        p, c = summaries["plant"], summaries["controller"]
+        for kind, rep in summaries.items():
             codec = rep["bus"]["codec"]
             assert codec["unknown_id"] == 0, (kind, codec)
             assert {r: codec[r] for r in LOSS_REASONS if codec[r]} == {}, (kind, codec)
@@ -381,8 +381,8 @@ def _decode_log(path, db):
     return counts
 
 
-def _check_counts(counts, reports, label):
-    sent = {**reports["plant"]["bus"]["sent"], **reports["controller"]["bus"]["sent"]}
+def _check_counts(counts, summaries, label):
+    sent = {**summaries["plant"]["bus"]["sent"], **summaries["controller"]["bus"]["sent"]}
     print(f"{label}: " + ", ".join(f"{name} {counts[name]}/{n}" for name, n in sorted(sent.items())))
     assert set(counts) <= set(sent)
     for name, n in sent.items():
@@ -404,18 +404,18 @@ def test_can_logger_and_can_log_capture_decode_with_the_dbc(tmp_path):
             assert logger.poll() is None and time.monotonic() < deadline, (tmp_path / "logger.out").read_text()
             time.sleep(0.05)
         run = run_hil(["demo", "--duration", 5, *bus_args(port), "--can-log", tmp_path / "run.blf",
-                       "--report-dir", tmp_path / "reports", *RERUN_OFF], timeout=120)
+                       "--summary-dir", tmp_path / "summaries", *RERUN_OFF], timeout=120)
         assert run.returncode == 0, run
         logger.send_signal(signal.SIGINT)
         logger.wait(30)
     finally:
         kill_group(logger)
-    reports = load_reports(tmp_path / "reports")
-    _check_counts(_decode_log(capture, db), reports, "python -m can.logger (.log)")
-    _check_counts(_decode_log(tmp_path / "run.blf", db), reports, "hil demo --can-log run.blf")
+    summaries = load_summaries(tmp_path / "summaries")
+    _check_counts(_decode_log(capture, db), summaries, "python -m can.logger (.log)")
+    _check_counts(_decode_log(tmp_path / "run.blf", db), summaries, "hil demo --can-log run.blf")
 
-    run = run_hil(["demo", "--duration", 3, "--can-log", tmp_path / "run.asc", "--report-dir", tmp_path / "reports2",
+    run = run_hil(["demo", "--duration", 3, "--can-log", tmp_path / "run.asc", "--summary-dir", tmp_path / "reports2",
                    *RERUN_OFF], timeout=120)
     assert run.returncode == 0, run
-    _check_counts(_decode_log(tmp_path / "run.asc", db), load_reports(tmp_path / "reports2"),
+    _check_counts(_decode_log(tmp_path / "run.asc", db), load_summaries(tmp_path / "reports2"),
                   "hil demo --can-log run.asc")

@@ -111,13 +111,13 @@ def test_lockstep_plant_alone_fails_clearly():
 @pytest.mark.parametrize("trigger", ["sample", "timer"])
 def test_real_time_controller_without_a_plant_fails_clearly_and_reports(trigger, tmp_path):
     """Real hardware that never answers: the firmware waits five reply timeouts for a first sample."""
-    report = tmp_path / "c.json"
-    run = run_hil(["controller", "--trigger", trigger, "--reply-timeout", 0.2, "--duration", 1, "--report", report,
+    summary = tmp_path / "c.json"
+    run = run_hil(["controller", "--trigger", trigger, "--reply-timeout", 0.2, "--duration", 1, "--summary", summary,
                    *bus_args(fresh_port()), *RERUN_OFF], timeout=60)
     assert run.returncode == 1, run
     assert run.stderr.startswith("error: controller: no sensor frame within 1 s"), run
     assert "Traceback" not in run.stderr
-    rep = json.loads(report.read_text())
+    rep = json.loads(summary.read_text())
     assert rep["state"] == "Stopped" and rep["steps"] == 0 and rep["exit_status"] == 1
 
 
@@ -132,7 +132,7 @@ def test_lockstep_nodes_started_by_hand_in_either_order(first, tmp_path):
         for kind in (first, second):
             out = open(tmp_path / f"{kind}.err", "w")  # noqa: SIM115 - closed with the process
             procs[kind] = (start_hil([kind, "--lockstep", "--duration", 0.5, *bus_args(port), *RERUN_OFF,
-                                      "--report", tmp_path / f"{kind}.json"], out, out), out)
+                                      "--summary", tmp_path / f"{kind}.json"], out, out), out)
             if kind == first:
                 time.sleep(1.0)
         for kind, (proc, out) in procs.items():

@@ -2,7 +2,7 @@
 
 Both nodes are started by hand, like ``hil demo`` does (same fresh port, ``--sync-stdin``, one
 start time), in real time. Before the fault, a watchdog trip or fail-safe must be followed by the
-loop running again; in the host-stall test it is accepted only where a node's own report shows a
+loop running again; in the host-stall test it is accepted only where a node's own summary shows a
 stall. The two stalls made with SIGSTOP must be told as the host's (the loop thread's CPU time stood
 still through them: hil.timing.stall_record). The short stalls this VM adds by itself are not
 sorted: its hypervisor takes the CPU without the guest kernel accounting it as steal, so for the
@@ -54,8 +54,8 @@ def test_controller_killed_plant_watchdog_closes_valve(tmp_path):
     assert ctrl.proc.returncode == -signal.SIGKILL
     assert plant.proc.returncode == 0, plant.stderr()
 
-    rep = plant.report()
-    print("plant report:", {k: v for k, v in rep.items() if k != "bus"})
+    rep = plant.summary()
+    print("plant summary:", {k: v for k, v in rep.items() if k != "bus"})
     assert rep["exit_status"] == 0 and rep["error"] is None
     assert rep["steps"] == round(DURATION_S / PLANT_DT), "the plant did not run to its end"
     *earlier, trip = rep["watchdog_trips"]
@@ -90,8 +90,8 @@ def test_plant_killed_controller_goes_failsafe(tmp_path):
     assert plant.proc.returncode == -signal.SIGKILL
     assert ctrl.proc.returncode == 0, ctrl.stderr()
 
-    rep = ctrl.report()
-    print("controller report:", {k: v for k, v in rep.items() if k != "bus"})
+    rep = ctrl.summary()
+    print("controller summary:", {k: v for k, v in rep.items() if k != "bus"})
     assert rep["exit_status"] == 0 and rep["error"] is None
     # to the end of its reference time (which starts with its first sample), a period at a time: a
     # sample-triggered period may come early or late with its frame, or be skipped in a host stall
@@ -135,7 +135,7 @@ def test_host_stall_trips_no_watchdog(tmp_path):
     ctrl, plant = _run_pair(tmp_path, 3.0, stall_both)
     assert plant.proc.returncode == 0, plant.stderr()
     assert ctrl.proc.returncode == 0, ctrl.stderr()
-    p, c = plant.report(), ctrl.report()
+    p, c = plant.summary(), ctrl.summary()
     print(f"plant skipped {p['skipped_steps']} steps, controller {c['skipped_periods']} periods; "
           f"plant deadline misses {p['deadline_misses']} ({p['deadline_misses_in_stalls']} in stalls); "
           f"host stalls: plant {p['host_stalls_s']}, controller {c['host_stalls_s']}; "

@@ -164,10 +164,10 @@ def test_demo_splits_a_real_time_run(tmp_path, monkeypatch):
     _observe(monkeypatch, "ab_windows:observer", 1.5)
     out = tmp_path / "ab.rrd"
     run = run_hil(["demo", "--duration", 6, *bus_args(fresh_port()), "--rerun", f"save={out}",
-                   "--report-dir", tmp_path / "reports"], timeout=120)
+                   "--summary-dir", tmp_path / "summaries"], timeout=120)
     assert run.returncode == 0, run
-    plant = json.loads((tmp_path / "reports" / "plant.json").read_text())
-    controller = json.loads((tmp_path / "reports" / "controller.json").read_text())
+    plant = json.loads((tmp_path / "summaries" / "plant.json").read_text())
+    controller = json.loads((tmp_path / "summaries" / "controller.json").read_text())
     for rep, per_window in ((plant, 600), (controller, 300)):  # 0.75 s counted of each window, two each
         ab = rep["observer"]["telemetry_ab"]
         assert ab["period_s"] == 1.5 and ab["settle_s"] == 0.75
@@ -194,9 +194,9 @@ def test_demo_splits_a_real_time_run(tmp_path, monkeypatch):
 
 
 @pytest.mark.bus
-def test_no_observer_leaves_the_report_as_it_is(tmp_path):
+def test_no_observer_leaves_the_summary_as_it_is(tmp_path):
     run = run_hil(["demo", "--lockstep", "--duration", 1, *bus_args(fresh_port()), "--rerun", "off",
-                   "--report-dir", tmp_path], timeout=60)
+                   "--summary-dir", tmp_path], timeout=60)
     assert run.returncode == 0, run
     for node in ("plant", "controller"):
         assert "observer" not in json.loads((tmp_path / f"{node}.json").read_text())

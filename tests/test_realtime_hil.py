@@ -28,7 +28,7 @@ from helpers_hil import (
     env,
     fresh_port,
     kill_group,
-    load_reports,
+    load_summaries,
     read_csv,
     rms_error,
     run_hil,
@@ -50,9 +50,9 @@ REFERENCE_S = 20.0
 
 def test_a_stopped_controller_leaves_the_joined_figures_true(tmp_path):
     duration, stop_at = 12.0, 6.0
-    run_dir, csv = tmp_path / "reports", tmp_path / "run.csv"
+    run_dir, csv = tmp_path / "summaries", tmp_path / "run.csv"
     with open(tmp_path / "out", "w") as out, open(tmp_path / "err", "w") as err:
-        demo = start_hil(["demo", "--duration", duration, "--export", csv, "--report-dir", run_dir, *RERUN_OFF],
+        demo = start_hil(["demo", "--duration", duration, "--export", csv, "--summary-dir", run_dir, *RERUN_OFF],
                          out, err)
     try:
         deadline = time.monotonic() + 60
@@ -67,8 +67,8 @@ def test_a_stopped_controller_leaves_the_joined_figures_true(tmp_path):
     finally:
         kill_group(demo)
     assert demo.returncode == 0, (tmp_path / "out").read_text() + (tmp_path / "err").read_text()
-    reports = load_reports(run_dir)
-    p, c = reports["plant"], reports["controller"]
+    summaries = load_summaries(run_dir)
+    p, c = summaries["plant"], summaries["controller"]
     # the stop happened: the plant closed the valve and reopened it, the controller skipped its periods
     assert len(p["watchdog_trips"]) >= 1 and p["watchdog_recoveries"] >= 1, p["watchdog_trips"]
     assert c["skipped_periods"] >= 30, c["skipped_periods"]
@@ -110,7 +110,7 @@ def _alone(tmp_path, trigger: str, first: str, offset_ms: float, lockstep_refere
     finally:
         ctrl.kill()
         plant.kill()
-    p, c = plant.report(), ctrl.report()
+    p, c = plant.summary(), ctrl.summary()
     fw = read_csv(tmp_path / "ctrl.csv")
     rms_fw, rms_ls = rms_error(fw, 5.0, REFERENCE_S), rms_error(lockstep_reference, 5.0, REFERENCE_S)
     lat, age = p["latency_s"], c["sample_age_s"]
@@ -158,7 +158,7 @@ def test_a_controller_written_elsewhere_drives_the_plant(tmp_path):
         kill_group(outside)
         plant.kill()
     sent = np.array(json.loads(log.read_text()))
-    p, rec = plant.report(), plant.step_log()
+    p, rec = plant.summary(), plant.step_log()
     print(f"outside controller sent {len(sent)} commands; plant received {p['commands']}, misses "
           f"{p['deadline_misses']} of {p['control_periods']}, latency p50 {p['latency_s']['p50'] * 1e6:.0f} us")
     assert p["bus"]["codec"]["rejected"] == 0, p["bus"]["codec"]
@@ -194,10 +194,10 @@ def _misses(gaps: np.ndarray, tolerance: float = 1e-3) -> int:
 
 @pytest.mark.parametrize("latency_ms", [0.5, 1.9, 5.0])
 def test_lockstep_latency_takes_effect_after_the_sample_inside_the_step(tmp_path, latency_ms):
-    run = run_hil(["demo", "--lockstep", "--latency", latency_ms, "--duration", 2, "--report-dir", tmp_path,
+    run = run_hil(["demo", "--lockstep", "--latency", latency_ms, "--duration", 2, "--summary-dir", tmp_path,
                    *RERUN_OFF], timeout=120)
     assert run.returncode == 0, run
-    p = load_reports(tmp_path)["plant"]
+    p = load_summaries(tmp_path)["plant"]
     rec = dict(np.load(tmp_path / "plant.npz"))
     L = latency_ms * 1e-3
     np.testing.assert_allclose(rec["command_t"] - rec["command_t_sample"], L, rtol=0, atol=1e-12)

@@ -46,8 +46,8 @@ def add_subparser(subparsers) -> None:
                    help="run each node's loop on a CPU of its own (the first two this process may use): measured "
                         "here, it lowers the real-time latency (docs/benchmarks.md)")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write the paper's four panels as PNG")
-    p.add_argument("--report-dir", type=Path, metavar="DIR",
-                   help="keep both nodes' reports and step logs here (plant.json, controller.json, plant.npz, "
+    p.add_argument("--summary-dir", type=Path, metavar="DIR",
+                   help="keep both nodes' summaries and step logs here (plant.json, controller.json, plant.npz, "
                         "controller.npz); by default they go to a temporary directory that is removed")
     add_telemetry_arguments(p)
     add_verdict_arguments(p, TRACKING + TIMING)
@@ -76,10 +76,10 @@ def split_faults(texts: list[str], lockstep: bool, dbc: Path | None = None) -> t
 def _print_results(res, opts, args, scenario, duration) -> dict:
     """Print the summary and the table; the run's figures (hil.verdict)."""
     print(format_summary(res, opts))
-    if args.report_dir:
-        print(f"node reports and records in {args.report_dir}")
+    if args.summary_dir:
+        print(f"node summaries and step logs in {args.summary_dir}")
     figures = dict.fromkeys(TRACKING, math.nan)
-    figures.update(timing_figures(res.reports.get("plant"), res.reports.get("controller")))
+    figures.update(timing_figures(res.summaries.get("plant"), res.summaries.get("controller")))
     if res.record is not None and len(res.record):
         period = scenario.trajectory().period_s
         if period is not None and duration > period:
@@ -141,7 +141,7 @@ def run(args) -> int:
                            law=args.law, dbc=args.dbc, realtime_priority=args.realtime_priority,
                            pin=args.pin,
                            can_log=args.can_log, telemetry_args=session.child_args(),
-                           run_dir=args.report_dir, extra_plant_args=plant_args,
+                           run_dir=args.summary_dir, extra_plant_args=plant_args,
                            extra_controller_args=controller_args, process_faults=process_faults)
         bar = _progress_bar(duration, args.lockstep)
         try:

@@ -1,6 +1,6 @@
 """The two CAN nodes of a HIL run, each a thin shell of I/O around logic that does none.
 
-    hil.nodes.base            what both nodes share: state, heartbeat, run and stop, report, pacer
+    hil.nodes.base            what both nodes share: state, heartbeat, run and stop, summary, pacer
     hil.nodes.port            the node's view of the bus: DBC codec, counted rejections, bus load
     hil.nodes.plant           the plant emulator node (physics from hil.plant, timed valve commands)
     hil.nodes.command_timing  what the plant measures of the commands: misses, latency, intervals

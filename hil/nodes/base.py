@@ -1,7 +1,7 @@
-"""What every CAN node of a HIL run has: state, heartbeat and status timers, run and stop, report.
+"""What every CAN node of a HIL run has: state, heartbeat and status timers, run and stop, summary.
 
 A node subclasses :class:`NodeBase` and gives its loops (``_run_realtime``, ``_run_lockstep``),
-its state, its sim time and its own part of the heartbeat and the report. The real-time setup
+its state, its sim time and its own part of the heartbeat and the summary. The real-time setup
 both nodes share is here too: a pacer that rehearses the hot path while it spins, and telemetry
 that works in the pacer's idle windows while every other thread runs under SCHED_IDLE.
 """
@@ -20,7 +20,7 @@ START_LEAD_S = 0.05  # a node told to start "now" starts its clock this long aft
 
 
 class NodeBase:
-    KIND = ""  # "plant" or "controller": the telemetry node and the report's "node"
+    KIND = ""  # "plant" or "controller": the telemetry node and the summary's "node"
 
     def __init__(self, cfg, port: BusPort, telemetry, clock: Callable[[], float], step_s: float) -> None:
         self.cfg = cfg
@@ -50,7 +50,7 @@ class NodeBase:
     def _heartbeat_signals(self) -> dict:
         raise NotImplementedError
 
-    def _report(self) -> dict:
+    def _summary(self) -> dict:
         raise NotImplementedError
 
     def _finish(self) -> None:
@@ -98,7 +98,7 @@ class NodeBase:
                            warm=rehearse, idle=self.idle)
         return self.pacer
 
-    def report(self) -> dict:
+    def summary(self) -> dict:
         pacer = self.pacer
         return {
             "node": self.KIND,
@@ -111,6 +111,6 @@ class NodeBase:
             "rehearsals": pacer.warm_calls if pacer is not None else 0,
             "rehearsal_overruns": pacer.warm_overruns if pacer is not None else 0,
             "background_threads_idle": self.background_threads,
-            **self._report(),
+            **self._summary(),
             "bus": self.port.summary(),
         }

@@ -49,7 +49,7 @@ class CommandTiming:
         self.misses_in_stalls = 0
         self.miss_details: list[tuple[float, str, int, float]] = []  # (t, kind, periods, gap), the first ones
         self._stalls: deque[tuple[float, float]] = deque(maxlen=64)  # (start, end) of recent stalls
-        self.stalls: list[tuple[float, float, bool]] = []  # (start, end, own), the first ones, for the report
+        self.stalls: list[tuple[float, float, bool]] = []  # (start, end, own), the first ones, for the summary
         self.last_latency = math.nan
         self.ended_at: float | None = None
         self.peer_stopped = False

@@ -297,7 +297,7 @@ class ControllerNode(TimingModels, NodeBase):
         rec = self.step_log()
         write_columns_csv(path, {name: rec[name] for name in EXPORT_COLUMNS})
 
-    def _report(self) -> dict:
+    def _summary(self) -> dict:
         return {
             "trigger": "lockstep" if self.cfg.lockstep else self.cfg.trigger,
             "steps": self.steps_done,

@@ -2,7 +2,7 @@
 
 A node calls its observer at every control period it starts, with the busy time of every loop
 step, and at every deadline miss; what the observer's :meth:`LoopObserver.finish` returns goes into
-the node's report under ``observer``. The product never sets one: a measurement tool (for example
+the node's summary under ``observer``. The product never sets one: a measurement tool (for example
 ``tests/benchmarks/ab_windows.py``, which sets telemetry on and off in alternate windows of one
 run) names a factory in the environment, ``HIL_LOOP_OBSERVER=module:function``, which every node
 process started with that environment calls as ``function(kind, node, telemetry)`` after building
@@ -32,7 +32,7 @@ class LoopObserver:
         """The control period at ``t_s`` missed its deadline; ``kind`` says why (see hil.nodes.plant)."""
 
     def finish(self) -> dict | None:
-        """After the loop, before telemetry closes: what goes into the report, or None."""
+        """After the loop, before telemetry closes: what goes into the summary, or None."""
         return None
 
 

@@ -348,7 +348,7 @@ class PlantNode(NodeBase):
     def step_log(self) -> dict[str, np.ndarray]:
         return {**self.rows.columns(), **self.commands.columns()}
 
-    def _report(self) -> dict:
+    def _summary(self) -> dict:
         return {
             "steps": self.plant.steps,
             "sim_time_s": self.plant.t,

@@ -258,7 +258,7 @@ class CycleTimer:
 
 
 class StopRequested(BaseException):
-    """SIGTERM or SIGINT: leave the loop, report, exit.
+    """SIGTERM or SIGINT: leave the loop, write the summary, exit.
 
     A BaseException, like KeyboardInterrupt: the codec and the port catch every Exception so that
     a bad frame never breaks the loop, and they must not swallow a stop request as well.
@@ -269,10 +269,10 @@ STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
 
 def install_stop_handlers() -> None:
-    """Turn SIGTERM and SIGINT into StopRequested so a node always writes its report.
+    """Turn SIGTERM and SIGINT into StopRequested so a node always writes its summary.
 
     Only the first signal stops the node; later ones are ignored, so that the stop that usually
-    follows (the terminal's SIGINT, then the SIGTERM of ``hil demo``) cannot interrupt the report
+    follows (the terminal's SIGINT, then the SIGTERM of ``hil demo``) cannot interrupt the summary
     being written. ``hil demo`` starts its nodes with these signals blocked (no KeyboardInterrupt
     traceback while a node is still importing): they are unblocked here, and one that arrived
     meanwhile is delivered now, as StopRequested.

@@ -1,7 +1,7 @@
 """The process shell shared by ``hil plant`` and ``hil controller``.
 
 Open the bus and the codec, build the node, optionally wait for ``hil demo``'s start signal, run,
-and always leave the node report (JSON) and the step log (.npz) behind, also after SIGTERM or
+and always leave the node summary (JSON) and the step log (.npz) behind, also after SIGTERM or
 Ctrl-C, so that nothing already measured is lost.
 """
 
@@ -128,7 +128,7 @@ def run_node(kind: str, args, make_node) -> int:
         bus = open_bus(args.bus_config, allow_network=args.allow_network)
         if faults:
             bus = FaultyBus(bus, faults, codec)
-    except StopRequested as exc:  # before there is a node: nothing to report
+    except StopRequested as exc:  # before there is a node: no summary to write
         telemetry.close()
         print(f"{kind}: stopped by {exc} before the run began", file=sys.stderr)
         return 130
@@ -166,26 +166,26 @@ def run_node(kind: str, args, make_node) -> int:
         observed = node.observer.finish() if node is not None else None  # telemetry still open
         telemetry.close()
         if node is not None:
-            report = node.report()
-            report["exit_status"] = status
-            report["error"] = error
-            report["telemetry"] = telemetry.stats()
+            summary = node.summary()
+            summary["exit_status"] = status
+            summary["error"] = error
+            summary["telemetry"] = telemetry.stats()
             if resource is not None:  # CPU of the whole process (loop, telemetry, Rerun's threads)
                 usage = resource.getrusage(resource.RUSAGE_SELF)
-                report["cpu_s"] = {"user": usage.ru_utime, "system": usage.ru_stime}
+                summary["cpu_s"] = {"user": usage.ru_utime, "system": usage.ru_stime}
             if observed is not None:
-                report["observer"] = observed
-            report["faults"] = bus.stats() if faults else []
-            _write(args.report, lambda p: p.write_text(json.dumps(report, indent=1)))
+                summary["observer"] = observed
+            summary["faults"] = bus.stats() if faults else []
+            _write(args.summary, lambda p: p.write_text(json.dumps(summary, indent=1)))
             log = node.step_log()
             _write(args.step_log, lambda p: np.savez(p, **log))
             if getattr(args, "export", None) is not None:
                 node.write_export(args.export)
                 print(f"wrote {args.export}", file=sys.stderr)
     if node is not None and not args.sync_stdin:  # run alone: the summary hil demo gives of this node
-        from ..summary import node_summary
+        from ..summary import format_node_summary
 
-        print(node_summary(kind, report, status))
+        print(format_node_summary(kind, summary, status))
     if error and status == 1:
         raise NodeFailure(f"{kind}: {error}")
     if error:
@@ -193,7 +193,7 @@ def run_node(kind: str, args, make_node) -> int:
     if status == 0 and node is not None and getattr(args, "checks", None) is not None:
         from ..verdict import conclude, controller_figures, timing_figures
 
-        figures = controller_figures(report) if kind == "controller" else timing_figures(report, None)
+        figures = controller_figures(summary) if kind == "controller" else timing_figures(summary, None)
         status = conclude(args, args.checks, {kind: figures})
     return status
 
@@ -230,7 +230,7 @@ def add_node_arguments(p, kind: str) -> None:
                    help="inject a fault into the frames this node sends, repeatable: KIND:TARGET[:K=V,...][@T0-T1], "
                         "e.g. drop:ValveCommand:p=0.5@2-3 or stuck:Position@4 (kinds in hil/bus/faults.py and the "
                         "docs/faults.md)")
-    p.add_argument("--report", type=Path, metavar="PATH.json", help="write the node report (JSON) here at exit")
+    p.add_argument("--summary", type=Path, metavar="PATH.json", help="write the node summary (JSON) here at exit")
     p.add_argument("--step-log", type=Path, metavar="PATH.npz",
                    help="write the node's step log (its per-step arrays) here at exit")
     # Internal: `hil demo` and the tests start a node when they choose (a start time, or "now") and

@@ -9,8 +9,8 @@ This module is a loop observer (:mod:`hil.nodes.observer`): with
 each node logs its signal groups only in the even windows of ``S`` seconds of sim time (``[0, S)``,
 ``[2S, 3S)``, ...) and appends nothing in the odd ones. Its real-time loop counts work per step,
 control periods and deadline misses apart for the two kinds of window (:class:`ABCounter`), and
-its report gives both under ``observer``. Sim time is shared, so both nodes switch together.
-Without ``HIL_AB_PERIOD_S`` the observer only adds the CPU of each thread to the report.
+its summary gives both under ``observer``. Sim time is shared, so both nodes switch together.
+Without ``HIL_AB_PERIOD_S`` the observer only adds the CPU of each thread to the summary.
 
 The first ``settle_s`` of each window is not counted: the flusher drains every ``period`` (0.5 s),
 so the rows of an on window are still sent early in the off window after it.

@@ -1,4 +1,4 @@
-"""What the HIL benchmarks share: a `hil demo` run for its reports, the raw round trip of the bus,
+"""What the HIL benchmarks share: a `hil demo` run for its summaries, the raw round trip of the bus,
 and how noisy the host is. Not a test, not product code: tests/benchmarks only."""
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from hil.telemetry import TelemetrySession  # noqa: E402
 
 def demo(duration: float, lockstep: bool, fifo: bool, telemetry: bool = False, ab_s: float | None = None,
          sink: str = "save", plant_args: list[str] = (), controller_args: list[str] = (), pin: bool = False) -> dict:
-    """One `hil demo`; its node reports. With ``telemetry``, to ``sink``: ``save`` as `hil demo
+    """One `hil demo`; its node summaries. With ``telemetry``, to ``sink``: ``save`` as `hil demo
     --rerun save=` does (each node writes a part, merged after the run), ``serve`` to a gRPC server
-    and web viewer on 127.0.0.1 that no browser watches; every node report has the CPU of each
+    and web viewer on 127.0.0.1 that no browser watches; every node summary has the CPU of each
     thread (the ab_windows observer); ``ab_s``: telemetry in alternate windows of ``ab_s`` too.
     ``plant_args``, ``controller_args``: node options (``--trigger timer``, ...);
     ``pin``: each node's loop on a CPU of its own (`hil demo --pin`)."""
@@ -54,7 +54,7 @@ def _demo(scenario, duration, lockstep, fifo, telemetry, sink, plant_args, contr
             res = run_demo(opts)
     if not res.ok:
         raise SystemExit(f"demo failed: {res.failures}")
-    return res.reports
+    return res.summaries
 
 
 ECHO = """

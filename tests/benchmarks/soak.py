@@ -69,11 +69,11 @@ def in_stall(t: float, plant: dict, controller: dict) -> bool:
 
 def soak(duration: float, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
-    log, rrd, reports = out / "soak.blf", out / "soak.rrd", out / "reports"
+    log, rrd, summaries = out / "soak.blf", out / "soak.rrd", out / "summaries"
     env = dict(os.environ, CI="1")
     with open(out / "demo.out", "w") as so, open(out / "demo.err", "w") as se:
         demo = subprocess.Popen([sys.executable, "-m", "hil", "demo", "--duration", repr(duration),
-                                 "--can-log", str(log), "--rerun", f"save={rrd}", "--report-dir", str(reports)],
+                                 "--can-log", str(log), "--rerun", f"save={rrd}", "--summary-dir", str(summaries)],
                                 stdout=so, stderr=se, env=env, cwd=out)
     rss: dict[str, dict[str, float | None]] = {"plant": {}, "controller": {}}
     t0 = time.monotonic()
@@ -92,7 +92,7 @@ def soak(duration: float, out: Path) -> dict:
         if demo.poll() is None:
             demo.kill()
         demo.wait()
-    rep = {k: json.loads((reports / f"{k}.json").read_text()) for k in ("plant", "controller")}
+    rep = {k: json.loads((summaries / f"{k}.json").read_text()) for k in ("plant", "controller")}
     db = load_database()
     names = {m.frame_id: m.name for m in db.messages}
     logged = Counter()
@@ -109,7 +109,7 @@ def soak(duration: float, out: Path) -> dict:
         "missing_from_log": {n: sent[n] - logged.get(n, 0) for n in sent},
         "logged": dict(logged), "sent": sent,
         "rss_mb": rss,
-        "file_bytes": {f.name: f.stat().st_size for f in (log, rrd, *sorted(reports.glob("*.npz"))) if f.exists()},
+        "file_bytes": {f.name: f.stat().st_size for f in (log, rrd, *sorted(summaries.glob("*.npz"))) if f.exists()},
         "deadline_misses": p["deadline_misses"], "control_periods": p["control_periods"],
         "deadline_misses_by_kind": p["deadline_misses_by_kind"],
         "watchdog_trips": len(p["watchdog_trips"]), "watchdog_trips_outside_stalls": trips_outside,
@@ -121,7 +121,7 @@ def soak(duration: float, out: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=600.0)
-    ap.add_argument("--out", type=Path, default=None, help="keep the log, recording and reports here")
+    ap.add_argument("--out", type=Path, default=None, help="keep the log, recording and summaries here")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         result = soak(args.duration, args.out or Path(d))

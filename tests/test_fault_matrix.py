@@ -20,12 +20,12 @@ def test_every_expected_reaction_happens(tmp_path):
     out = tmp_path / "faults.json"
     run = run_hil(["faults", "--json", out], timeout=280)
     print(run.stdout)
-    summary = json.loads(out.read_text())
-    failed = {r["case"]: r["happened"] for r in summary["cases"] if not r["ok"]}
+    matrix = json.loads(out.read_text())
+    failed = {r["case"]: r["happened"] for r in matrix["cases"] if not r["ok"]}
     assert failed == {} and run.returncode == 0, failed
-    assert [r["case"] for r in summary["cases"]] == [c.name for c in cases()]
+    assert [r["case"] for r in matrix["cases"]] == [c.name for c in cases()]
     assert f"{len(cases())} of {len(cases())} expected reactions met" in run.stdout
-    rows = {r["case"]: r for r in summary["cases"]}
+    rows = {r["case"]: r for r in matrix["cases"]}
     # exact accounting where the bus fault is deterministic: every injected frame rejected
     for name in ("commands duplicated", "commands corrupted", "samples corrupted", "babbling node"):
         assert rows[name]["rejected"] == rows[name]["injected"] > 0, rows[name]

@@ -107,14 +107,14 @@ def test_report_on_a_bad_file_is_an_error(tmp_path):
 
 def test_report_of_a_real_time_run_equals_its_export(tmp_path):
     """In real time the controller's reference time is its own (it starts with its first sample)
-    and its periods skip or hold; the summary joins the recording's rows by the sample each period
+    and its periods skip or hold; the report joins the recording's rows by the sample each period
     used, as the demo joins the nodes' step logs, so both give the same run record."""
     r = hil("demo", "--duration", "6", "--rerun", f"save={tmp_path / 'rt.rrd'}", "--export", str(tmp_path / "demo.csv"),
             cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     rep = hil("report", str(tmp_path / "rt.rrd"), "--export", str(tmp_path / "report.csv"))
     assert rep.returncode == 0, rep.stderr
-    demo, again = (np.genfromtxt(tmp_path / f, delimiter=",", names=True) for f in ("demo.csv", "summary.csv"))
+    demo, again = (np.genfromtxt(tmp_path / f, delimiter=",", names=True) for f in ("demo.csv", "report.csv"))
     assert len(demo) == len(again) >= 0.98 * 6 / 2.5e-3
     for name in demo.dtype.names:
         np.testing.assert_array_equal(again[name], demo[name], err_msg=name)

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from firmware_sim.app import NodeState
 
 from ..timing import IdleWindow, Pacer, TimingStats, background_threads_idle
-from .observer import NO_OBSERVER, LoopObserver
+from .observer import LoopObserver
 from .port import BusPort, CycleTimer, RateMeter
 
 START_LEAD_S = 0.05  # a node told to start "now" starts its clock this long after, to be ready
@@ -34,7 +34,7 @@ class NodeBase:
         self.state_changes: list[tuple[float, str]] = [(0.0, NodeState.Booting.name)]  # (time, state name)
         self._reported_state = NodeState.Booting
         self.rate = RateMeter(port, codec.bitrate)
-        self.observer: LoopObserver = NO_OBSERVER  # a measurement tool's hook (hil.nodes.observer)
+        self.observer: LoopObserver | None = None  # a measurement tool's hook (hil.nodes.observer)
         self.work = TimingStats()  # real time: busy time of a loop step, waiting excluded
         self.pacer: Pacer | None = None
         self.idle: IdleWindow | None = None

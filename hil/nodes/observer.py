@@ -1,4 +1,4 @@
-"""A hook into a node's real-time loop for measurement tools: it does nothing by default.
+"""A hook into a node's real-time loop for measurement tools: there is none by default.
 
 A node calls its observer at every control period it starts, with the busy time of every loop
 step, and at every deadline miss; what the observer's :meth:`LoopObserver.finish` returns goes into
@@ -36,14 +36,12 @@ class LoopObserver:
         return None
 
 
-NO_OBSERVER = LoopObserver()
-
-
-def observer_from_env(kind: str, node, telemetry) -> LoopObserver:
-    """The observer :data:`ENV` names, built for this node; :data:`NO_OBSERVER` when it is unset."""
+def observer_from_env(kind: str, node, telemetry) -> LoopObserver | None:
+    """The observer :data:`ENV` names, built for this node; None when it is unset (the loops then
+    skip the hooks, so the default costs them nothing)."""
     spec = os.environ.get(ENV, "").strip()
     if not spec:
-        return NO_OBSERVER
+        return None
     module, _, name = spec.partition(":")
     try:
         factory = getattr(importlib.import_module(module), name or "observer")

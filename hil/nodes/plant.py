@@ -223,12 +223,13 @@ class PlantNode(NodeBase):
             self._reading = self._sensors.read(plant.steps, plant.sensors())
         counter, sent = self._sample
         self._sample = (-1.0, math.nan)
-        if (plant.steps - 1) % self.ratio == 0:  # a control period began at t0
+        if self.observer is not None and (plant.steps - 1) % self.ratio == 0:  # a control period began at t0
             self.observer.period(t0)
         return (t0, x, v, a, valve.u, plant.d_applied, ps, pl, float(len(applied)), counter, sent)
 
     def _missed(self, t: float, kind: str) -> None:
-        self.observer.missed(t, kind)
+        if self.observer is not None:
+            self.observer.missed(t, kind)
 
     def _record(self, row: tuple) -> None:
         self.rows.append(row)
@@ -261,6 +262,7 @@ class PlantNode(NodeBase):
         self.origin = self.cfg.start_at if self.cfg.start_at is not None else clock() + START_LEAD_S
         self._origin.append(0, (self.origin,))
         pacer = self._start_pacer(h, self.origin, self._rehearsal() if self.cfg.rehearse else None)
+        observer = self.observer
         while True:
             skipped = pacer.wait()
             woke = clock()
@@ -284,7 +286,8 @@ class PlantNode(NodeBase):
             self._periodic(woke)
             work = clock() - woke
             self.work.add(work)
-            self.observer.worked(instant * h, work)
+            if observer is not None:
+                observer.worked(instant * h, work)
         if self.timing.commands == 0 and self.controller_state is None:
             raise NodeFailure(f"never heard a controller: no ValveCommand and no ControllerHeartbeat in "
                               f"{self.plant.t:g} s on this bus (is one running, on the same bus and port?)")

@@ -163,7 +163,8 @@ def run_node(kind: str, args, make_node) -> int:
         if status_line is not None:
             status_line.stop()
         port.close()
-        observed = node.observer.finish() if node is not None else None  # telemetry still open
+        # before telemetry closes: an observer may count its threads
+        observed = node.observer.finish() if node is not None and node.observer is not None else None
         telemetry.close()
         if node is not None:
             summary = node.summary()

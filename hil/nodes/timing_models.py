@@ -41,8 +41,10 @@ class TimingModels:
         self._control(t_ref, sample, woke)
         work = self.clock() - woke
         self.work.add(work)
-        self.observer.period(t_ref)
-        self.observer.worked(t_ref, work)
+        observer = self.observer
+        if observer is not None:
+            observer.period(t_ref)
+            observer.worked(t_ref, work)
         if self.clock() > next_due:
             self.overruns += 1
     def _run_realtime(self) -> None:

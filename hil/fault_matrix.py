@@ -37,7 +37,7 @@ class Outcome:
 
     plant: dict | None  # None: the plant was killed and left no summary
     controller: dict | None
-    plant_rec: dict | None  # the plant's step log
+    plant_log: dict | None  # the plant's step log
     process_faults: list[dict]
     trajectory: object
 
@@ -66,9 +66,9 @@ class Outcome:
     def offset_error_mm(self, t0: float, t1: float) -> float:
         """Mean x - x_d of the plant's record over [t0, t1), mm."""
         offset = reference_offset(self.plant, self.controller) if self.controller else 0.0
-        t = self.plant_rec["t"] - offset
+        t = self.plant_log["t"] - offset
         m = (t >= t0) & (t < t1)
-        return 1e3 * float(np.mean(self.plant_rec["x"][m] - reference_at(self.trajectory, t[m])))
+        return 1e3 * float(np.mean(self.plant_log["x"][m] - reference_at(self.trajectory, t[m])))
 
 
 @dataclass
@@ -156,7 +156,7 @@ def _drop_every(o: Outcome) -> Verdict:
 
 
 def _delay(o: Outcome) -> Verdict:
-    rec = o.plant_rec
+    rec = o.plant_log
     m = (rec["command_t"] >= AT + 0.1) & (rec["command_t"] < 2.9)
     lat = rec["command_t"][m] - rec["command_t_sample"][m]
     p50 = float(np.median(lat)) if lat.size else math.nan
@@ -310,8 +310,8 @@ def run_case(case: Case, scenario: Scenario, scenario_ref: str, bus: BusConfig,
     rms = rms_base = None
     if case.after_s is not None and base is not None and outcome.plant is not None:
         span = (case.after_s, case.duration_s)
-        rms = plant_tracking_rms(outcome.plant_rec, _offset_of(outcome), outcome.trajectory, *span)
-        rms_base = plant_tracking_rms(base.plant_rec, _offset_of(base), base.trajectory, *span)
+        rms = plant_tracking_rms(outcome.plant_log, _offset_of(outcome), outcome.trajectory, *span)
+        rms_base = plant_tracking_rms(base.plant_log, _offset_of(base), base.trajectory, *span)
     return {**row, "ok": verdict.ok, "happened": verdict.happened, "reaction_s": verdict.reaction_s,
             "recovered": verdict.recovered, "rejected": verdict.rejected, "injected": outcome.injected(),
             "rms_after_mm": None if rms is None else 1e3 * rms,
@@ -332,10 +332,10 @@ def _run(scenario, scenario_ref, bus, duration, lockstep, plant_args, controller
         if not res.summaries:
             return None, res.failures
         try:
-            recs = {k: dict(np.load(Path(d) / f"{k}.npz")) for k in res.summaries if k == "plant"}
+            plant_log = dict(np.load(Path(d) / "plant.npz")) if "plant" in res.summaries else None
         except OSError:
             return None, res.failures
-    return Outcome(res.summaries.get("plant"), res.summaries.get("controller"), recs.get("plant"), res.process_faults,
+    return Outcome(res.summaries.get("plant"), res.summaries.get("controller"), plant_log, res.process_faults,
                    scenario.trajectory()), res.failures
 
 

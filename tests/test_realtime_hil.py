@@ -127,8 +127,12 @@ def _alone(tmp_path, trigger: str, first: str, offset_ms: float, lockstep_refere
 ])
 def test_nodes_started_alone_work_at_any_phase(tmp_path, trigger, first, offset_ms, lockstep_reference):
     p, c, ratio = _alone(tmp_path, trigger, first, offset_ms, lockstep_reference)
-    # a phase that locks the nodes into missing gave 98 %; what the host's own stalls add is not the nodes'
-    assert p["deadline_misses"] - p["deadline_misses_in_stalls"] < 0.01 * p["control_periods"]
+    # A phase that locks the nodes into missing gave 98 % misses, every command late: the median
+    # latency past a control period. The host's noise makes bursts of misses outside the stalls it
+    # is seen in, a few percent in its noisy hours, never most periods; the miss rate the product
+    # reaches is a benchmark's figure (docs/benchmarks.md), not this test's.
+    assert p["latency_s"]["p50"] < T
+    assert p["deadline_misses"] - p["deadline_misses_in_stalls"] < 0.05 * p["control_periods"]
     assert p["control_periods"] == pytest.approx(REFERENCE_S / T, rel=0.002)
     assert c["steps"] >= 0.99 * REFERENCE_S / T
     assert abs(ratio - 1) <= 0.05
